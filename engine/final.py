@@ -228,7 +228,7 @@ class Status:
             return "cancelled"
         if self.timed_out or (st.time_limit and s["seconds"] >= st.time_limit):
             return "time_limit"
-        if st.noise_target and s.get("rel_rmse_predicted", math.inf) <= st.noise_target:
+        if st.noise_target and s.get("noise_target_met"):
             return "noise_target"
         return "samples"
 
@@ -241,14 +241,13 @@ class Status:
         reason = self.stop_reason(film, cancelled)
         last_stats.update(
             samples_per_pixel=s["samples_per_pixel"],
-            # Samples in the image per pixel (adaptive sampling's control samples excluded).
             image_samples_min=int(film.count.min()) if film.count.size else 0,
             image_samples_max=int(film.count.max()) if film.count.size else 0,
             samples=s["samples"],
             seconds=s["seconds"],
             rays_per_second=s["rays_per_second"],
             rel_rmse_estimate=noise,
-            rel_rmse_predicted=s.get("rel_rmse_predicted"),
+            adaptive_shrinkage=s.get("adaptive_shrinkage"),
             adaptive_rounds=s.get("adaptive_rounds"),
             noise_target=self.settings.noise_target,
             time_limit=self.settings.time_limit,

@@ -14,7 +14,6 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
 from ..kernel import RenderSettings
-from ..kernel.render import CONTROL_CAP, CONTROL_EVERY
 
 STRATEGIES = (
     (
@@ -91,8 +90,8 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
             "go adaptively where the noise is still high, and Samples becomes the per-pixel "
             "maximum. Lower targets look cleaner and take longer: halving the target takes "
             "about four times the samples. The status line shows the current estimate. The "
-            "image stays unbiased: decisions come from separate samples that are not shown "
-            f"(one in {CONTROL_EVERY}, up to {CONTROL_CAP} per pixel)"
+            "image stays unbiased: a pixel's share is decided from its neighbours' samples, "
+            "never from its own"
         ),
         default=0.0,
         min=0.0,

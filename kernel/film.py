@@ -127,6 +127,17 @@ class Film:
         rel = float(np.sqrt(total / (3 * self.width * sum(b - a for a, b in bands))))
         return rel if np.isfinite(rel) else float("inf")
 
+    def relative_variance_per_sample(self) -> np.ndarray:
+        """(P,) each pixel's relative variance per sample, mean over channels of
+        s^2 / (mu^2 + eps), the terms of relative_rmse_estimate: that estimate is
+        sqrt(mean(this / count)). Whole-image temporaries (adaptive rounds call it rarely)."""
+        h, w = self.height, self.width
+        n = np.maximum(self.count, 1).reshape(h, w, 1)
+        mean = self.sum.reshape(h, w, 3) / n
+        s2 = np.maximum(self.sum_sq.reshape(h, w, 3) - n * mean * mean, 0.0) / np.maximum(n - 1, 1)
+        mu2 = local_mean_square(mean, s2 / n)
+        return (s2 / (mu2 + REL_EPS)).mean(axis=2).ravel()
+
     def _relative_mse_sum(self, a: int, b: int) -> float:
         """Sum of var / (mu^2 + eps) over rows [a, b) (every sample count >= 2), computed from
         rows a-1 .. b with the image's edge rows repeated, as box3 pads them."""

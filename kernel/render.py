@@ -5,13 +5,14 @@ Uniform sampling walks the flat index space sample-major (all pixels of sample 0
 Each yield is one batch: callers refresh displays, check for cancellation, and may stop early;
 the film then holds every sample traced so far (a pixel's mean uses its own sample count).
 
-Adaptive sampling (settings.noise_target > 0) works in rounds. Every 4th sample of a pixel
-(sample index = 3 mod 4), up to CONTROL_CAP of them, goes to a separate *control* film that is
-never part of the image: which film a sample feeds depends on its index alone. All
-decisions (which pixels get more samples, how many, when to stop) are functions of the control
-film alone. The image's samples are independent of the control's, so given the sample counts the
-image mean is an average of i.i.d. samples: unbiased. (Cycles instead decides from half of the
-same samples it displays, which biases slightly; we pay up to CONTROL_CAP samples a pixel.)
+Adaptive sampling (settings.noise_target > 0) works in rounds. Round one is a uniform pilot
+of adaptive_min_samples per pixel; from it adaptive.py fixes the shape of the allocation
+(n_i proportional to sqrt(v_i / c_i), each pixel's from its neighbours' samples, shrunk toward
+uniform by cross-validation). Each later round raises the image-wide scale k so the predicted
+error meets the target, at most GROWTH-fold more samples a round, until the image's own error
+estimate (Film.relative_rmse_estimate) is at or below the target, or every pixel that would
+get more is at `samples`. Every sample is in the image; adaptive.py says why the means stay
+unbiased.
 """
 
 from __future__ import annotations
@@ -24,16 +25,17 @@ from concurrent.futures import TimeoutError as FutureTimeout
 
 import numpy as np
 
-from .film import REL_EPS, Film, box3, local_mean_square
+from .adaptive import Moments, allocation_from_pilot, samples_to_add
+from .film import Film
 from .integrator import PreparedScene, trace_batch
 from .scene import Scene
 from .settings import RenderSettings
 
 BARRIER = None  # work-stream marker: wait until every batch so far is splatted
-GROWTH = 3.0  # largest factor by which a pixel's image samples grow in one adaptive round
+# Largest factor by which the image's samples grow in one adaptive round: the prediction of k
+# rests on the current estimate, so a round may not bet far beyond it.
+GROWTH = 4.0
 STOP_POLL_SECONDS = 0.05  # how often a cancel is checked while a batch traces
-CONTROL_EVERY = 4  # one sample in four feeds the adaptive decisions ...
-CONTROL_CAP = 16  # ... until a pixel's control film has this many (routing is by index alone)
 
 
 class Renderer:
@@ -47,73 +49,60 @@ class Renderer:
         rows, cols = scene.camera.film_shape
         self.film = Film(rows, cols)
         self.adaptive = settings.noise_target > 0
-        self.control = Film(rows, cols) if self.adaptive else None
+        # The odd-indexed half of the pilot, for adaptive.py's cross-validation.
+        self.pilot = min(settings.adaptive_min_samples, settings.samples)
+        self.pilot_half = Film(rows, cols) if self.adaptive else None
         self.film.stats["prepare_seconds"] = time.perf_counter() - t0
 
     # ---- work generation ---------------------------------------------------------------------
+    def _batch(self, total: int) -> int:
+        """Batch size for `total` paths: at most settings.batch_size, and a whole number of
+        batches per thread, so the last batches do not leave a thread idle (a 64x64 pilot of
+        16 spp is exactly one default batch: one of two threads would sit out the round)."""
+        st = self.settings
+        batches = -(-total // st.batch_size)
+        batches = -(-batches // st.threads) * st.threads
+        return max(1, -(-total // batches))
+
     def _uniform_work(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         n_pix = self.film.count.size
         total = n_pix * self.settings.samples
-        step = self.settings.batch_size
+        step = self._batch(total)
         for start in range(0, total, step):
             flat = np.arange(start, min(start + step, total), dtype=np.int64)
             yield flat % n_pix, flat // n_pix
 
     def _adaptive_work(self):
-        st = self.settings
-        n_pix = self.film.count.size
-        first = min(st.adaptive_min_samples, st.samples)
-        done = np.zeros(n_pix, np.int64)  # samples traced per pixel, image and control
-        add = np.full(n_pix, first, np.int64)
+        st, film = self.settings, self.film
+        n_pix = film.count.size
+        done = np.zeros(n_pix, np.int64)
+        add = np.full(n_pix, self.pilot, np.int64)
         rounds = 0
+        allocation = None
         while add.any():
             pixels = np.flatnonzero(add)
-            yield from _expand(pixels, done[pixels], add[pixels], st.batch_size)
+            total = int(add.sum())
+            yield from _expand(pixels, done[pixels], add[pixels], self._batch(total))
             yield BARRIER
             done += add
             rounds += 1
-            add = self._adaptive_allocation(done)
-        self.film.stats["adaptive_rounds"] = rounds
-
-    def _adaptive_allocation(self, done: np.ndarray) -> np.ndarray:
-        """Samples to add per pixel, from the control film only (see the module docstring)."""
-        st, ctl = self.settings, self.control
-        n_ctl = np.maximum(ctl.count, 1)[:, None]
-        mean = ctl.sum / n_ctl
-        s2 = np.maximum(ctl.sum_sq - n_ctl * mean * mean, 0.0) / np.maximum(n_ctl - 1, 1)
-        h, w = ctl.height, ctl.width
-        s2_own = s2.reshape(h, w, 3)
-        s2_box = box3(s2_own)
-        mu2 = local_mean_square(mean.reshape(h, w, 3), s2_box / n_ctl.reshape(h, w, 1))
-        rel = 1.0 / (mu2 + REL_EPS)
-        # Two estimates of each pixel's relative variance per sample. The pixel's own (floored
-        # at a tenth of its neighbourhood's, so a pixel whose few control samples happened to
-        # agree still gets samples) shapes the allocation: pooling over 3x3 smeared light
-        # edges over their neighbours and halved the gain (measured on the large Cornell box:
-        # relMSE 0.0024 vs 0.0030 for the same samples; uniform 0.0038). The pooled one predicts
-        # the image's error for the stopping rule: it is not correlated with the allocation's
-        # own noise, which would otherwise make the prediction optimistic.
-        rel_var_own = (np.maximum(s2_own, 0.1 * s2_box) * rel).mean(axis=2).ravel()
-        rel_var = (s2_box * rel).mean(axis=2).ravel()
-        n_img = np.maximum(self.film.count, 1)
-        predicted = np.sqrt((rel_var / n_img).mean())
-        self.film.stats["rel_rmse_predicted"] = float(predicted)
-        if predicted <= st.noise_target:
-            return np.zeros_like(done)
-        # The allocation that minimises the image's relMSE, mean(v / n), for a given cost
-        # sum(c n), with c a pixel's rays per sample, is n = k sqrt(v / c) (Lagrange); k makes
-        # the predicted relMSE, mean(rel_var / n), equal the target^2.
-        cost = np.maximum(box3((ctl.cost_sum / n_ctl[:, 0]).reshape(h, w)).ravel(), 1.0)
-        shape = np.sqrt(rel_var_own / cost)
-        safe = np.maximum(shape, 1e-300)
-        goal = shape * (rel_var / safe).sum() / (rel_var.size * st.noise_target**2)
-        # At most GROWTH x more per round, so each decision rests on an estimate the last round
-        # refined (measured: 3 beat 1 and unlimited growth on the convergence scenes).
-        need_img = np.minimum(goal - n_img, GROWTH * n_img)
-        # Samples with index below CONTROL_EVERY * CONTROL_CAP give one in CONTROL_EVERY away.
-        ctl_left = np.clip(CONTROL_CAP - ctl.count, 0, None)
-        need = np.ceil(need_img + np.minimum(ctl_left, need_img / (CONTROL_EVERY - 1)))
-        return np.clip(need.astype(np.int64), 0, st.samples - done)
+            rel_var = film.relative_variance_per_sample()
+            estimate = float(np.sqrt((rel_var / np.maximum(film.count, 1)).mean()))
+            film.stats["noise_target_met"] = estimate <= st.noise_target
+            if estimate <= st.noise_target:
+                break
+            if allocation is None:
+                cost = film.cost_sum / np.maximum(film.count, 1)
+                allocation = allocation_from_pilot(
+                    Moments.of(film), Moments.of(self.pilot_half), cost, film.height, film.width
+                )
+                film.stats["adaptive_shrinkage"] = allocation.shrinkage
+                film.stats["adaptive_predicted_gain"] = allocation.predicted_gain
+                film.stats["adaptive_pilot"] = self.pilot
+            add = samples_to_add(
+                allocation.shape, done, rel_var, st.noise_target, st.samples, GROWTH
+            )
+        film.stats["adaptive_rounds"] = rounds
 
     # ---- the loop ------------------------------------------------------------------------------
     def passes(self, should_stop: Callable[[], bool] | None = None) -> Iterator[Film]:
@@ -178,21 +167,18 @@ class Renderer:
             self._pool.shutdown(wait=True)
 
     def _splat(self, res) -> None:
-        if self.control is None:
-            self.film.splat(res.pixel, res.radiance, res.alpha, res.depth, res.normal)
-            return
-        is_ctl = (res.sample % CONTROL_EVERY == CONTROL_EVERY - 1) & (
-            res.sample < CONTROL_EVERY * CONTROL_CAP
-        )
-        for film, m in ((self.control, is_ctl), (self.film, ~is_ctl)):
-            film.splat(
-                res.pixel[m],
-                res.radiance[m],
-                res.alpha[m],
-                res.depth[m],
-                res.normal[m],
-                res.cost[m],
-            )
+        self.film.splat(res.pixel, res.radiance, res.alpha, res.depth, res.normal, res.cost)
+        if self.pilot_half is not None:
+            half = (res.sample < self.pilot) & (res.sample % 2 == 1)
+            if half.any():
+                self.pilot_half.splat(
+                    res.pixel[half],
+                    res.radiance[half],
+                    res.alpha[half],
+                    res.depth[half],
+                    res.normal[half],
+                    res.cost[half],
+                )
 
     def _update_stats(self, res, seconds: float) -> None:
         s = self.film.stats

@@ -26,7 +26,9 @@ SCENES = {
     "cornell_large": lambda: scenes.cornell_box("large", RES),
     "cornell_small": lambda: scenes.cornell_box("small", RES),
     "furnace": lambda: scenes.furnace(0.8, 0.5, resolution=RES, shape="sphere", subdivisions=3),
+    "sunlit_shelter": lambda: scenes.sunlit_shelter(RES),
 }
+CALIBRATED = ("cornell_large", "cornell_small", "furnace")
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +39,7 @@ def references():
     }
 
 
-@pytest.mark.parametrize("name", sorted(SCENES))
+@pytest.mark.parametrize("name", CALIBRATED)
 def test_relative_rmse_estimate_is_calibrated(name, references) -> None:
     ref = references[name]
     r, rv = ref.mean(), ref.variance()
@@ -53,16 +55,16 @@ def test_relative_rmse_estimate_is_calibrated(name, references) -> None:
         assert se.shape == (RES, RES, 3) and np.isfinite(se).all()
 
 
-@pytest.mark.parametrize("name", ["cornell_large", "cornell_small"])
+@pytest.mark.parametrize("name", ["cornell_large", "cornell_small", "sunlit_shelter"])
 def test_noise_target_is_met_without_bias(name, references) -> None:
     ref = references[name]
     r, rv = ref.mean(), ref.variance()
     target = 0.1
     film = render(SCENES[name](), RenderSettings(samples=4096, noise_target=target, seed=3))
     truth = true_rel_rmse(film.mean(), r, rv)
-    assert truth <= 1.25 * target, f"true relRMSE {truth:.4f} for target {target}"
-    counts = film.sample_counts()
-    assert counts.min() >= 1 and counts.max() > counts.min(), "samples were not adapted"
+    assert 0.75 * target <= truth <= 1.25 * target, f"true relRMSE {truth:.4f}, target {target}"
+    assert film.stats["noise_target_met"] and film.stats["rel_rmse_estimate"] <= target
+    assert film.sample_counts().min() >= 16  # the pilot
     # Unbiased: the adaptive image agrees with the reference per pixel (Sidak over pixels).
     z = np.abs(film.mean() - r) / np.sqrt(film.variance() + rv + 1e-30)
     assert np.mean(z < 4.5) >= 0.99
@@ -70,12 +72,30 @@ def test_noise_target_is_met_without_bias(name, references) -> None:
     assert pooled < 5.0
 
 
+def test_samples_go_where_the_noise_is(references) -> None:
+    """sunlit_shelter: the sky (exact, zero variance) gets the fewest samples, the noisiest
+    tenth of the pixels (the shelter's inside) the most; the cross-validated gain is real.
+    (Sky pixels next to the shelter get more: their neighbours decide.)"""
+    film = render(SCENES["sunlit_shelter"](), RenderSettings(samples=4096, noise_target=0.05))
+    counts = film.sample_counts()
+    ref = references["sunlit_shelter"]
+    rel_var = ref.variance() * ref.count.reshape(RES, RES, 1) / (ref.mean() ** 2 + REL_EPS)
+    rel_var = rel_var.mean(axis=2)
+    sky = rel_var < 1e-12
+    noisy = rel_var > np.quantile(rel_var, 0.9)
+    assert sky.mean() > 0.2 and noisy.any()
+    middle = np.median(counts[~sky & ~noisy])
+    assert np.median(counts[noisy]) > 1.25 * middle and np.median(counts[sky]) < 0.5 * middle
+    assert film.stats["adaptive_shrinkage"] >= 0.5 and film.stats["adaptive_predicted_gain"] > 1.1
+
+
 def test_noise_target_stops_at_the_sample_limit() -> None:
     film = render(
         scenes.cornell_box("small", 16), RenderSettings(samples=40, noise_target=1e-4, seed=1)
     )
-    # Every pixel hit the per-pixel limit (control samples included) long before the target.
+    # Every pixel hit the per-pixel limit long before the target.
     assert film.stats["samples"] == 40 * 16 * 16
+    assert not film.stats["noise_target_met"]
 
 
 def test_time_limit_stops_early_and_keeps_samples() -> None:

@@ -223,12 +223,11 @@ def test_noise_target_samples_adaptively_and_stops(ember_engine, captured) -> No
     counts = film.sample_counts()
     print(f"image samples {counts.min():.0f}..{counts.max():.0f}, {s['status']}")
     assert s["stop_reason"] == "noise_target" and not s["cancelled"]
-    assert s["image_samples_min"] == counts.min() < counts.max() == s["image_samples_max"]
-    assert counts.max() <= 1024
-    # The kernel's prediction (from its control samples) met the target; the image's own
-    # estimate of the same error agrees (issue 4 acceptance 2 allows 25% over the target).
-    assert s["rel_rmse_predicted"] <= target
-    assert s["rel_rmse_estimate"] <= 1.25 * target
+    assert s["image_samples_min"] == counts.min() >= 8 and counts.max() == s["image_samples_max"]
+    assert counts.max() <= 1024 and counts.mean() > 8  # more than the pilot was needed
+    # The kernel stopped on its estimate of the image's error, the one the status line shows.
+    assert film.stats["noise_target_met"] and s["rel_rmse_estimate"] <= target
+    assert s["adaptive_shrinkage"] == film.stats["adaptive_shrinkage"]
     assert f"(target {final.format_percent(target)})" in s["status"]
     assert_is_standard_error(captured["Noise"], film)
 

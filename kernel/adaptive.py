@@ -1,0 +1,201 @@
+"""Adaptive sampling's decisions: where a noise target's samples go.
+
+The aim is the allocation that minimises the image's relative MSE, mean_i(v_i / n_i), for a
+given cost sum_i(c_i n_i), with v_i a pixel's relative variance per sample and c_i its rays
+per sample: n_i = k sqrt(v_i / c_i) (Lagrange; the same optimum as Neyman allocation in
+stratified sampling, Cochran, "Sampling Techniques", 3rd ed., section 5.5). Its shape
+sqrt(v_i / c_i) is estimated once, from a uniform pilot; later rounds only raise the global k
+until the image's estimated error meets the target (render.py).
+
+Unbiasedness. A pixel's shape is computed from its *neighbours'* pilot samples only, never from
+its own (`neighbour_mean` leaves the centre out and never repeats a border pixel). Its sample
+count is then a function of other pixels' samples and of image-wide sums (the shrinkage below,
+k, the stopping test) to which it contributes 1/P of P pixels, the same dependence that stopping
+any render at a noise target has. So given its count, a pixel's mean is an average of i.i.d.
+samples and every sample reaches the image; none is spent on decisions alone.
+(Deciding from a pixel's own samples, even from a separate half shown in the image as Cycles
+does, correlates its count with its own noise: a firefly buys more samples that dilute it.)
+
+Robustness. A variance estimated from a few samples is heavy-tailed, and an allocation that
+follows noise is worse than uniform (measured on the small-light Cornell box: 0.7-0.95x).
+So the shape is shrunk toward uniform by a factor chosen by cross-validation: the pilot is
+split into two halves by sample index; the shape from one half is scored by the other half's
+per-pixel variances (independent of it, so the score is an unbiased estimate of the relMSE
+that shape would give), and the shrinkage with the best score is applied to the full pilot's
+shape. Where the estimates carry no signal this picks 0, uniform sampling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .film import REL_EPS, Film
+
+SHRINKAGES = (0.0, 0.25, 0.5, 0.75, 1.0)  # candidates: 0 = uniform, 1 = the estimate as is
+SHAPE_FLOOR = 0.1  # no pixel's share falls below this fraction of the mean share
+
+
+@dataclass(frozen=True)
+class Moments:
+    """Per-pixel sample count, sum and sum of squares of a set of samples, (P,) and (P, 3)."""
+
+    count: np.ndarray
+    sum: np.ndarray
+    sum_sq: np.ndarray
+
+    @staticmethod
+    def of(film: Film) -> Moments:
+        return Moments(film.count.copy(), film.sum.copy(), film.sum_sq.copy())
+
+    def __sub__(self, other: Moments) -> Moments:
+        return Moments(self.count - other.count, self.sum - other.sum, self.sum_sq - other.sum_sq)
+
+    def mean_and_variance(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P, 3) mean and unbiased sample variance per sample (0 where fewer than 2 samples)."""
+        n = np.maximum(self.count, 1)[:, None]
+        mean = self.sum / n
+        s2 = np.maximum(self.sum_sq - n * mean * mean, 0.0) / np.maximum(n - 1, 1)
+        return mean, np.where(self.count[:, None] >= 2, s2, 0.0)
+
+
+def neighbour_mean(img: np.ndarray) -> np.ndarray:
+    """Mean over each pixel's up to 8 neighbours inside the image, the pixel itself excluded,
+    of an (H, W, ...) array; the image mean where a pixel has no neighbour (a 1x1 image)."""
+    h, w = img.shape[:2]
+    extra = ((0, 0),) * (img.ndim - 2)
+    pad = np.pad(img, ((1, 1), (1, 1)) + extra)  # zeros outside: borders are not repeated
+    ones = np.pad(np.ones((h, w)), 1)
+    total = np.zeros_like(img, dtype=np.float64)
+    count = np.zeros((h, w))
+    for i in range(3):
+        for j in range(3):
+            if i != 1 or j != 1:
+                total += pad[i : i + h, j : j + w]
+                count += ones[i : i + h, j : j + w]
+    count = count.reshape(h, w, *([1] * (img.ndim - 2)))
+    return np.where(count > 0, total / np.maximum(count, 1), img.mean(axis=(0, 1)))
+
+
+def relative_variance(m: Moments, h: int, w: int, own: bool) -> np.ndarray:
+    """(H, W) relative variance per sample, s^2 / (mu^2 + eps) averaged over channels, with mu^2
+    from the neighbours' means (noise-corrected as in film.local_mean_square). s^2 is the
+    pixel's own sample variance if `own`, else the mean of its neighbours'."""
+    mean, s2 = m.mean_and_variance()
+    mean, s2 = mean.reshape(h, w, 3), s2.reshape(h, w, 3)
+    n = np.maximum(m.count, 1).reshape(h, w, 1)
+    # E[mbar^2] = mu^2 + (mean of the neighbours' var of the mean) / (neighbours), about 8.
+    mu2 = np.maximum(neighbour_mean(mean) ** 2 - neighbour_mean(s2 / n) / 8.0, 0.0)
+    spread = s2 if own else neighbour_mean(s2)
+    return (spread / (mu2 + REL_EPS)).mean(axis=2)
+
+
+def relmse_score(shape: np.ndarray, cost: np.ndarray, v: np.ndarray) -> float:
+    """mean(v / n) with n proportional to `shape` at the cost of one sample per pixel,
+    sum(c n) = sum(c); uniform sampling scores mean(v)."""
+    n = shape * (cost.sum() / max(float((shape * cost).sum()), 1e-300))
+    return float((v / np.maximum(n, 1e-300)).mean())
+
+
+def shrink(rel: np.ndarray, amount: float) -> np.ndarray:
+    return rel.mean() + amount * (rel - rel.mean())
+
+
+def floored_shape(rel: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    shape = np.sqrt(np.maximum(rel, 0.0) / cost)
+    return np.maximum(shape, SHAPE_FLOOR * shape.mean())
+
+
+@dataclass(frozen=True)
+class Allocation:
+    shape: np.ndarray  # (P,) samples per pixel are k * shape for the image-wide k
+    shrinkage: float  # the cross-validated amount; -1 = uniform sampling was the best
+    predicted_gain: float  # cross-validated relMSE of uniform / of this shape, equal cost
+
+
+def allocation_from_pilot(pilot: Moments, half: Moments, cost: np.ndarray, h: int, w: int):
+    """The shape of the sample allocation, from a pilot and one half of it (module docstring).
+    cost: (P,) rays per sample of each pixel's pilot samples."""
+    other = pilot - half
+    cost_nb = np.maximum(neighbour_mean(cost.reshape(h, w)), 1.0).ravel()
+    full = relative_variance(pilot, h, w, own=False).ravel()
+    if min(half.count.min(), other.count.min()) < 2:
+        return Allocation(np.ones_like(cost_nb), -1.0, 1.0)  # too few samples to tell
+    halves = [
+        (
+            relative_variance(a, h, w, own=False).ravel(),
+            relative_variance(b, h, w, own=True).ravel(),
+        )
+        for a, b in ((half, other), (other, half))
+    ]
+
+    # Candidates: uniform sampling (None), and the estimated shape shrunk by each amount
+    # toward the cost-weighted flat shape (amount 0: n proportional to 1 / sqrt(c)).
+    def shape(rel: np.ndarray | None, amount: float) -> np.ndarray:
+        return np.ones_like(cost_nb) if rel is None else floored_shape(shrink(rel, amount), cost_nb)
+
+    candidates = [None, *SHRINKAGES]
+    scores = [
+        sum(
+            relmse_score(shape(None if s is None else ra, s or 0.0), cost_nb, vb)
+            for ra, vb in halves
+        )
+        for s in candidates
+    ]
+    best = int(np.argmin(scores))  # ties go to the first: uniform
+    gain = scores[0] / scores[best] if scores[best] > 0 else 1.0
+    amount = candidates[best]
+    if amount is None:
+        return Allocation(shape(None, 0.0), -1.0, 1.0)
+    return Allocation(shape(full, amount), amount, gain)
+
+
+def samples_to_add(
+    shape: np.ndarray,
+    done: np.ndarray,
+    rel_var: np.ndarray,
+    target: float,
+    cap: int,
+    growth: float,
+) -> np.ndarray:
+    """(P,) samples to add so that the predicted relMSE, mean(rel_var / n), reaches target^2,
+    with n = max(done, ceil(k shape)) <= cap for the smallest such k; the image's total
+    samples grow at most `growth`-fold in one call. Zeros when nothing can be added."""
+
+    def counts(k: float) -> np.ndarray:
+        return np.clip(np.ceil(k * shape), done, cap)
+
+    def predicted(k: float) -> float:
+        return float((rel_var / np.maximum(counts(k), 1)).mean())
+
+    def total(k: float) -> float:
+        return float(counts(k).sum())
+
+    live = shape > 0
+    if not live.any():
+        return np.zeros_like(done)
+    k_lo = float((done[live] / shape[live]).min())
+    k_hi = float((cap / shape[live]).max())
+    budget = growth * max(float(done.sum()), 1.0)
+    goal = target * target
+    if predicted(k_hi) <= goal:
+        k_hi = _bisect(lambda k: predicted(k) <= goal, k_lo, k_hi)
+    if total(k_hi) > budget:
+        k_hi = _bisect(lambda k: total(k) > budget, k_lo, k_hi, want_last_false=True)
+    return (counts(k_hi) - done).astype(np.int64)
+
+
+def _bisect(pred, lo: float, hi: float, want_last_false: bool = False) -> float:
+    """For a monotone predicate false at lo and true at hi: the smallest k found true, or with
+    want_last_false the largest found false (60 halvings in log space: ample for float64)."""
+    lo = max(lo, 1e-300)
+    for _ in range(60):
+        mid = float(np.sqrt(lo * hi))
+        if pred(mid):
+            hi = mid
+        else:
+            lo = mid
+        if hi <= lo * (1 + 1e-9):
+            break
+    return lo if want_last_false else hi
