@@ -84,7 +84,8 @@ class Config:
     adaptive_scenes: tuple[str, ...] = ("cornell_large", "cornell_small", "sunlit_shelter")
     adaptive_targets: tuple[float, ...] = (0.1, 0.05, 0.03)
     adaptive_cap: int = 4096
-    baseline_spp: tuple[int, ...] = (512, 1024)  # more uniform renders for the adaptive targets
+    adaptive_repeats: int = 3  # independent adaptive renders per target (seeds differ)
+    baseline_spp: tuple[int, ...] = (512, 1024, 2048)  # more uniform renders for the targets
     time_limits: tuple[float, ...] = (10.0, 20.0)
     time_limit_resolution: int = 256
     cycles: bool = False
@@ -107,6 +108,7 @@ QUICK = {
     "rmse_levels": (0.3, 0.1),
     "adaptive_targets": (0.1,),
     "adaptive_cap": 1024,
+    "adaptive_repeats": 1,
     "baseline_spp": (),
     "time_limits": (2.0,),
     "time_limit_resolution": 64,
@@ -123,6 +125,7 @@ class Reference:
     var: np.ndarray  # (H, W, 3) variance of the mean
     spp: int
     seconds: float
+    cost: np.ndarray | None = None  # (H, W) rays per sample (Ember's references)
 
     def rel_var_per_sample(self) -> np.ndarray:
         """(H, W) per-sample relative variance, var * n / (r^2 + eps), averaged over channels."""
@@ -134,6 +137,14 @@ class Reference:
         allocation kernel/render.py aims at)."""
         v = self.rel_var_per_sample()
         return float(v.mean() / np.sqrt(v).mean() ** 2)
+
+    def allocation_gain_rays(self) -> float:
+        """The same in rays: n_i proportional to sqrt(v_i / c_i) against uniform at equal
+        sum(c_i n_i), mean(c) mean(v) / mean(sqrt(v c))^2 (c_i = rays per sample)."""
+        if self.cost is None:
+            return float("nan")
+        v, c = self.rel_var_per_sample(), self.cost
+        return float(c.mean() * v.mean() / np.sqrt(v * c).mean() ** 2)
 
 
 @dataclass
@@ -195,14 +206,17 @@ def reference(name: str, cfg: Config, log: Callable[[str], None] = print) -> Ref
     path = cfg.cache / f"{key}.npz"
     if path.exists():
         with np.load(path) as z:
-            return Reference(z["mean"], z["var"], int(z["spp"]), float(z["seconds"]))
+            return Reference(z["mean"], z["var"], int(z["spp"]), float(z["seconds"]), z["cost"])
     log(f"reference {key}: rendering {cfg.reference_spp} spp ...")
     settings = settings_for(DEFAULT_STRATEGY, cfg.reference_spp, seed_for(name, "ref"), cfg)
     film = render(SCENES[name](cfg.resolution), settings)
-    ref = Reference(film.mean(), film.variance(), cfg.reference_spp, film.stats["seconds"])
+    cost = (film.cost_sum / np.maximum(film.count, 1)).reshape(film.height, film.width)
+    ref = Reference(film.mean(), film.variance(), cfg.reference_spp, film.stats["seconds"], cost)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, mean=ref.mean, var=ref.var, spp=ref.spp, seconds=ref.seconds)
+    np.savez_compressed(
+        tmp, mean=ref.mean, var=ref.var, spp=ref.spp, seconds=ref.seconds, cost=ref.cost
+    )
     tmp.replace(path)  # atomic: an interrupted run never leaves a truncated cache entry
     log(f"reference {key}: {ref.seconds:.1f} s")
     return ref
@@ -286,23 +300,30 @@ def adaptive_runs(name: str, ref: Reference, cfg: Config, log=print) -> list[Row
     scene = SCENES[name](cfg.resolution)
     rows = []
     for target in cfg.adaptive_targets:
-        seed = seed_for(name, "adaptive", target)
-        st = settings_for(DEFAULT_STRATEGY, cfg.adaptive_cap, seed, cfg, noise_target=target)
-        film, cpu = timed_render(scene, st)
-        counts = film.sample_counts()
-        row = measure(name, "adaptive", film, cpu, ref, seed, film.stats["samples_per_pixel"])
-        row.extra = {
-            "target": target,
-            "image_spp_min": float(counts.min()),
-            "image_spp_max": float(counts.max()),
-            "rounds": film.stats.get("adaptive_rounds", 0),
-            "counts": counts,  # (H, W) image samples per pixel, for the report's map
-        }
-        rows.append(row)
-        log(
-            f"  {name} adaptive target {target}: relRMSE {row.rel_rmse:.4f}, {row.seconds:.2f} s "
-            f"wall, {row.cpu_seconds:.2f} s CPU"
-        )
+        for repeat in range(cfg.adaptive_repeats):
+            seed = seed_for(name, "adaptive", target, *([repeat] if repeat else []))
+            st = settings_for(DEFAULT_STRATEGY, cfg.adaptive_cap, seed, cfg, noise_target=target)
+            film, cpu = timed_render(scene, st)
+            counts = film.sample_counts()
+            row = measure(name, "adaptive", film, cpu, ref, seed, film.stats["samples_per_pixel"])
+            s = film.stats
+            row.extra = {
+                "target": target,
+                "repeat": repeat,
+                "image_spp_min": float(counts.min()),
+                "image_spp_max": float(counts.max()),
+                "rounds": s.get("adaptive_rounds", 0),
+                # Absent when the pilot alone met the target: no allocation was made.
+                "shrinkage": s.get("adaptive_shrinkage", float("nan")),
+                "predicted_gain": s.get("adaptive_predicted_gain", float("nan")),
+                "counts": counts,  # (H, W) image samples per pixel, for the report's map
+            }
+            rows.append(row)
+            log(
+                f"  {name} adaptive target {target} #{repeat}: relRMSE {row.rel_rmse:.4f}, "
+                f"{row.seconds:.2f} s wall, {row.cpu_seconds:.2f} s CPU, "
+                f"shrinkage {row.extra['shrinkage']:g}"
+            )
     return rows
 
 

@@ -299,17 +299,21 @@ def section_summary(res: Results) -> list[str]:
             f"{max(cal):.0%} of the true relRMSE (asked: ±20%)."
         )
     if res.adaptive:
-        worst = max(r.rel_rmse / r.extra["target"] for r in res.adaptive)
-        faster = [r for r in res.adaptive if adaptive_speedup(res, r) > 1.0]
+        ratios = [r.rel_rmse / r.extra["target"] for r in res.adaptive]
+        groups = adaptive_groups(res)
+        mean_speedup = {
+            k: float(np.mean([adaptive_speedup(res, r) for r in g])) for k, g in groups.items()
+        }
+        faster = [k for k, v in mean_speedup.items() if v > 1.0]
         out.append(
-            f"2. Noise target: true relRMSE at most {worst:.2f}× the target (asked: ≤ 1.25×). "
-            f"Faster than uniform sampling to the same true error in {len(faster)} of "
-            f"{len(res.adaptive)} runs ("
+            f"2. Noise target: true relRMSE {min(ratios):.2f}–{max(ratios):.2f}× the target over "
+            f"{len(res.adaptive)} renders (asked: within ±25% or below). Mean CPU-time speed-up "
+            f"over uniform sampling to the same true error above 1 for {len(faster)} of "
+            f"{len(groups)} scene–target pairs ("
             + ", ".join(
-                f"{r.scene} {r.extra['target']:g}: {adaptive_speedup(res, r):.2f}×"
-                for r in res.adaptive
+                f"{scene} {target:g}: {v:.2f}×" for (scene, target), v in mean_speedup.items()
             )
-            + " in CPU time); see the adaptive section for why."
+            + "); see the adaptive section."
         )
     if res.time_limits:
         worst = max(t["overshoot"] / t["limit"] for t in res.time_limits)
@@ -328,9 +332,40 @@ def section_summary(res: Results) -> list[str]:
     return out + [""]
 
 
-def adaptive_speedup(res: Results, r: Row) -> float:
-    """CPU time uniform sampling needs for adaptive run r's true error, over r's CPU time."""
-    return cost_to(*curve(res.rows, r.scene, DEFAULT_STRATEGY, TIME), r.rel_mse)[0] / r.cpu_seconds
+def uniform_cost(rows: Sequence[Row], scene: str, x: str, rel_mse: float) -> tuple[float, bool]:
+    """What uniform sampling with Ember's defaults spends (x: 'cpu_seconds', 'rays', 'spp') to
+    reach `rel_mse`: C / rel_mse, with C the geometric mean of relMSE x cost over the ladder's
+    renders within 4x of that error (relMSE = C / cost, PBRT 4th ed., section 2.1.4). A local
+    fit over several independent renders, not one interpolated pair: a single render's
+    relMSE scatters by about 10% on the small-light box. (cost, extrapolated)"""
+    xs, ys = curve(rows, scene, DEFAULT_STRATEGY, x)
+    near = (ys >= rel_mse / 4) & (ys <= rel_mse * 4)
+    if near.sum() < 2:
+        return cost_to(xs, ys, rel_mse)
+    c = float(np.exp(np.mean(np.log(xs[near] * ys[near]))))
+    return c / rel_mse, not (ys.min() <= rel_mse <= ys.max())
+
+
+def adaptive_speedup(res: Results, r: Row, x: str = TIME) -> float:
+    """What uniform sampling needs for adaptive run r's true error, over what r spent."""
+    spent = {"cpu_seconds": r.cpu_seconds, "rays": r.rays, "spp": r.spp}[x]
+    return uniform_cost(res.rows, r.scene, x, r.rel_mse)[0] / spent
+
+
+def adaptive_groups(res: Results) -> dict[tuple[str, float], list[Row]]:
+    """The adaptive runs by (scene, target), repeats together, in run order."""
+    groups: dict[tuple[str, float], list[Row]] = {}
+    for r in res.adaptive:
+        groups.setdefault((r.scene, r.extra["target"]), []).append(r)
+    return groups
+
+
+def spread(values: Sequence[float], digits: int = 2) -> str:
+    """Mean, and the range over repeats when there are several."""
+    v = np.asarray(values, float)
+    if v.size == 1:
+        return f"{v[0]:.{digits}f}"
+    return f"{v.mean():.{digits}f} ({v.min():.{digits}f}–{v.max():.{digits}f})"
 
 
 def section_calibration(res: Results) -> list[str]:
@@ -364,41 +399,50 @@ def section_calibration(res: Results) -> list[str]:
 def section_adaptive(res: Results) -> list[str]:
     if not res.adaptive:
         return []
+    repeats = max(len(g) for g in adaptive_groups(res).values())
     out = [
         "## Adaptive sampling against uniform sampling (issue 4, acceptance 2)",
         "",
         f"`RenderSettings(noise_target=t, samples={res.cfg.adaptive_cap})`, otherwise Ember's "
-        f"defaults ({LABELS[DEFAULT_STRATEGY]}). Speed-up = what the uniform ladder with the "
-        "same settings needs for the same **true** relRMSE (CPU seconds, samples, rays; "
-        "interpolated on log-log, `~` = extrapolated along relMSE ∝ 1/cost) over what adaptive "
-        "sampling spent. Adaptive costs include the control samples (1 in 4 of each pixel's "
-        "first 64, never in the image) that keep the decisions independent of the image's own "
-        "samples. *Ideal* is mean(v) / mean(√v)², the gain in samples of the optimal "
-        "allocation n_i ∝ √v_i over uniform sampling, from the reference's per-pixel relative "
-        "variance v_i; in rays and time it is lower where the cheap pixels (sky: one camera "
-        "ray a sample) are the ones that need few samples.",
+        f"defaults ({LABELS[DEFAULT_STRATEGY]}; a 16-spp pilot), {repeats} independent renders "
+        "per target: mean (min–max). Speed-up = what uniform sampling with the same settings "
+        "needs for the same **true** relRMSE (CPU seconds, samples, rays: C / relMSE with C "
+        "fitted to the uniform ladder's renders within 4× of that error; `~` = outside the "
+        "ladder) over what adaptive sampling spent, pilot included. Every adaptive sample is in "
+        "the image. *Shrinkage* is the cross-validated amount by which the allocation follows "
+        "its estimate (1: fully, 0: only the pixels' costs, – : uniform sampling chosen, or the "
+        "pilot alone met the target); *predicted* its cross-validated gain at equal rays. "
+        "*Ideal* is the gain of the optimal allocation computed from the reference's own "
+        "per-pixel relative variance v_i (and rays per sample c_i): mean(v) / mean(√v)² in "
+        "samples, mean(c) mean(v) / mean(√(vc))² in rays: no allocation can do better.",
         "",
     ]
     body = []
-    for r in res.adaptive:
-        ref = res.references[r.scene]
-        t_uni, t_ex = cost_to(*curve(res.rows, r.scene, DEFAULT_STRATEGY, TIME), r.rel_mse)
-        n_uni, n_ex = cost_to(*curve(res.rows, r.scene, DEFAULT_STRATEGY, "rays"), r.rel_mse)
-        s_uni, s_ex = cost_to(*curve(res.rows, r.scene, DEFAULT_STRATEGY, "spp"), r.rel_mse)
+    for (scene, target), rows in adaptive_groups(res).items():
+        ref = res.references[scene]
+        extrapolated = any(uniform_cost(res.rows, scene, TIME, r.rel_mse)[1] for r in rows)
+        mark = "~" if extrapolated else ""
+        shrink = [r.extra.get("shrinkage", float("nan")) for r in rows]
+        predicted = [r.extra.get("predicted_gain", float("nan")) for r in rows]
         body.append(
             [
-                r.scene,
-                f"{r.extra['target']:g}",
-                f"{r.rel_rmse:.4f}",
-                f"{r.rel_rmse / r.extra['target']:.2f}",
-                f"{r.rel_rmse_estimate:.4f}",
-                f"{r.spp:.0f} ({r.extra['image_spp_min']:.0f}–{r.extra['image_spp_max']:.0f})",
-                f"{r.cpu_seconds:.2f}",
-                fmt(t_uni, t_ex),
-                fmt(t_uni / r.cpu_seconds, t_ex, 2),
-                fmt(s_uni / r.spp, s_ex, 2),
-                fmt(n_uni / r.rays, n_ex, 2),
+                scene,
+                f"{target:g}",
+                spread([r.rel_rmse for r in rows], 4),
+                spread([r.rel_rmse / target for r in rows]),
+                spread([r.rel_rmse_estimate for r in rows], 4),
+                f"{np.mean([r.spp for r in rows]):.0f} "
+                f"({min(r.extra['image_spp_min'] for r in rows):.0f}–"
+                f"{max(r.extra['image_spp_max'] for r in rows):.0f})",
+                spread([r.cpu_seconds for r in rows]),
+                mark + spread([uniform_cost(res.rows, scene, TIME, r.rel_mse)[0] for r in rows]),
+                mark + spread([adaptive_speedup(res, r) for r in rows]),
+                mark + spread([adaptive_speedup(res, r, "spp") for r in rows]),
+                mark + spread([adaptive_speedup(res, r, "rays") for r in rows]),
+                " ".join("–" if not (x >= 0) else f"{x:g}" for x in shrink),
+                " ".join("–" if not (x > 0) else f"{x:.2f}" for x in predicted),
                 f"{ref.allocation_gain():.2f}",
+                f"{ref.allocation_gain_rays():.2f}",
             ]
         )
     out += table(
@@ -414,28 +458,26 @@ def section_adaptive(res: Results) -> list[str]:
             "speed-up (CPU time)",
             "speed-up (samples)",
             "speed-up (rays)",
+            "shrinkage",
+            "predicted",
             "ideal (samples)",
+            "ideal (rays)",
         ],
         body,
     )
-    out += [
-        "",
-        "Reading it: the gain of adaptive sampling is bounded by the ideal column; on the "
-        "Cornell boxes the per-pixel relative noise is nearly uniform, so there is little to "
-        "gain and the fixed costs (16 samples a pixel before the first decision, up to 16 "
-        "control samples a pixel that never reach the image, rounds that at most triple a "
-        "pixel's samples) take it back. Where noise is heterogeneous (sunlit_shelter) the "
-        "allocation reaches most of its ideal gain in *samples*, but the samples it saves are "
-        "the sky's, one camera ray each, so the gain in rays and time is smaller; the "
-        "allocation already weighs each pixel's rays per sample (n_i ∝ √(v_i / c_i)). With a "
-        "fixed allocation from an independent 16-spp pilot, the same formula gained 1.56× on "
-        "cornell_large at 32 px (relMSE 0.0024 vs 0.0038 at equal image samples, pilot not "
-        "counted): the rounds' estimates, not the rule, "
-        "are what falls short.",
-    ]
+    out += ["", *ADAPTIVE_READING]
     for scene in dict.fromkeys(r.scene for r in res.adaptive):
         out += ["", f"![adaptive sample counts, {scene}](adaptive_{scene}.png)"]
     return out + [""]
+
+
+ADAPTIVE_READING = [
+    "Reading it: adaptive sampling can gain at most the *ideal (rays)* column, and only where "
+    "the relative noise differs between pixels more than their cost does. The pilot's "
+    "per-pixel estimates are noisy (heavy-tailed on the small-light box), so Ember "
+    "cross-validates: an allocation that does not beat uniform sampling on held-out samples "
+    "is not used. Loose targets that the 16-spp pilot already meets leave nothing to adapt.",
+]
 
 
 def section_time_limit(res: Results) -> list[str]:
@@ -604,8 +646,8 @@ LIMITATIONS = [
     "are exact, so prefer the equal-ray tables for comparing strategies.",
     "- Low resolutions (64 px) favour fixed per-render costs; times at 1–4 spp are mostly "
     "overhead.",
-    "- Adaptive sampling pays for unbiasedness: up to 16 control samples a pixel never reach "
-    "the image, which outweighs the allocation gain at loose targets.",
+    "- Adaptive speed-ups at 64 px are small numbers from short renders (0.2–30 s): a few "
+    "percent is within the spread of the repeats; the range over repeats is shown.",
     "- Cycles uses a scrambled low-discrepancy sampler, Ember independent random numbers: the "
     "Cycles comparison measures the engines as shipped, not the same estimator.",
     "",

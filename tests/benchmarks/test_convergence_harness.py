@@ -42,6 +42,7 @@ def run(tmp_path_factory):
         adaptive_scenes=("cornell_large",),
         adaptive_targets=(0.1,),
         adaptive_cap=256,
+        adaptive_repeats=2,
         baseline_spp=(128,),
         time_limits=(0.2,),
         time_limit_resolution=16,
@@ -77,7 +78,7 @@ def test_report_csv_and_plots_are_written(run) -> None:
     assert len(ladder) == len(expected)
     assert {(r["scene"], r["strategy"], int(float(r["spp"]))) for r in ladder} == expected
     assert len({r["seed"] for r in ladder}) == len(ladder), "every render has its own seed"
-    assert len([r for r in rows if r["strategy"] == "adaptive"]) == 1
+    assert len([r for r in rows if r["strategy"] == "adaptive"]) == 2  # two repeats
     # --report-only rewrites the report from the pickled measurements: the same report.
     assert rep.report(pickle.loads(pickle.dumps(res))) == text
 
@@ -153,12 +154,16 @@ def test_images_have_equal_ray_counts(run) -> None:
 
 def test_adaptive_and_time_limit_sections(run) -> None:
     res, out = run
-    (a,) = res.adaptive
-    assert a.strategy == "adaptive" and a.extra["target"] == 0.1
-    assert a.extra["image_spp_max"] > a.extra["image_spp_min"], "samples were not adapted"
+    a, b = res.adaptive
+    assert a.strategy == b.strategy == "adaptive" and a.extra["target"] == b.extra["target"] == 0.1
+    assert a.seed != b.seed and a.rel_mse != b.rel_mse, "the repeats are independent renders"
     text = (out / "README.md").read_text()
     cells = table_row(text, "## Adaptive", "cornell_large")
-    assert cells[2] == f"{a.rel_rmse:.4f}"
+    lo, hi = sorted((a.rel_rmse, b.rel_rmse))
+    assert cells[2] == f"{(lo + hi) / 2:.4f} ({lo:.4f}–{hi:.4f})"
+    # The uniform cost is C / relMSE with C from the ladder, so speed-up x adaptive CPU = it.
+    t_uniform = rep.uniform_cost(res.rows, "cornell_large", rep.TIME, a.rel_mse)[0]
+    assert rep.adaptive_speedup(res, a) == pytest.approx(t_uniform / a.cpu_seconds)
     (t,) = res.time_limits
     # No batch starts after the limit, so the loop runs at least until it.
     assert t["seconds"] >= t["limit"] and t["passes"] >= 1
@@ -199,3 +204,19 @@ def test_seed_finding_rule(scene, constants, passes) -> None:
     assert f["mis_over_better"] == pytest.approx(constants["mis_power2"] / better)
     assert f["worse_over_mis"] == pytest.approx(worse / constants["mis_power2"])
     assert f["passes"] is passes
+
+
+def test_uniform_cost_fits_the_monte_carlo_rate() -> None:
+    """On a noise-free ladder (relMSE = C / rays) the fit returns C / relMSE exactly, inside the
+    ladder and beyond it; with noise it averages the renders near the error asked for."""
+    rows = synthetic("cornell_large", {rep.DEFAULT_STRATEGY: 50.0}, {rep.DEFAULT_STRATEGY: 3.0})
+    for rel_mse in (50.0 / 40, 50.0 / 100, 50.0 / 5000):
+        cost, outside = rep.uniform_cost(rows, "cornell_large", "rays", rel_mse)
+        assert cost == pytest.approx(50.0 / rel_mse)
+        assert outside == (rel_mse < min(r.rel_mse for r in rows))
+    noisy = [
+        cv.replace(r, rel_mse=r.rel_mse * f) for r, f in zip(rows, (1.1, 0.9, 1.0), strict=True)
+    ]
+    # 24 spp: the 16 and 64 spp renders are within 4x of its error, the 4 spp one is not.
+    cost, _ = rep.uniform_cost(noisy, "cornell_large", "rays", 50.0 / 72)
+    assert cost == pytest.approx(72 * (0.9 * 1.0) ** 0.5)
