@@ -222,12 +222,26 @@ def reference(name: str, cfg: Config, log: Callable[[str], None] = print) -> Ref
     return ref
 
 
+# Renders shorter than this are timed TIMING_RUNS times and the fastest kept: the work is
+# deterministic (same seed, same film), so the spread is the machine's, and the minimum is the
+# least disturbed measurement (as timeit reports). Single timings of 0.2 s renders scattered by
+# 10-15%, as much as the adaptive speed-ups they were compared for.
+TIMING_REPEAT_BELOW = 2.0
+TIMING_RUNS = 3
+
+
 def timed_render(scene: Scene, settings: RenderSettings) -> tuple[Film, float]:
     """render(), and the CPU seconds it took (every thread of this process). On a machine
     shared with other jobs, wall time measures their load too; CPU time mostly does not."""
     cpu0 = time.process_time()
     film = render(scene, settings)
-    return film, time.process_time() - cpu0
+    cpu = time.process_time() - cpu0
+    if cpu < TIMING_REPEAT_BELOW:
+        for _ in range(TIMING_RUNS - 1):
+            cpu0 = time.process_time()
+            render(scene, settings)
+            cpu = min(cpu, time.process_time() - cpu0)
+    return film, cpu
 
 
 def measure(

@@ -597,7 +597,8 @@ def intro(res: Results) -> list[str]:
         "",
         f"({res.seconds / 60:.1f} min, {cfg.threads} render threads, on a 2-core machine shared "
         f"with other jobs; kernel: commit {res.git}.) Time is the CPU time of each render call "
-        "over all its threads: on this machine wall time mostly measured the other jobs "
+        "over all its threads (renders under 2 s: the fastest of 3 identical runs): on this "
+        "machine wall time mostly measured the other jobs "
         "(`ladder.csv` keeps both); ray counts are exact. Error is the relative MSE against a "
         "high-sample reference, "
         "relMSE = mean(((x − r)² − var_r) / (r² + 10⁻²)) over pixels and channels (pbrt-v4 "

@@ -33,7 +33,10 @@ import numpy as np
 
 from .film import REL_EPS, Film
 
-SHRINKAGES = (0.0, 0.25, 0.5, 0.75, 1.0)  # candidates: 0 = uniform, 1 = the estimate as is
+# Candidate amounts by which the shape follows the estimated relative variance: 1 = as
+# estimated, 0 = not at all (n_i proportional to 1 / sqrt(c_i): only the costs differ).
+# Uniform sampling (n_i equal) is always a candidate too.
+SHRINKAGES = (0.0, 0.25, 0.5, 0.75, 1.0)
 SHAPE_FLOOR = 0.1  # no pixel's share falls below this fraction of the mean share
 
 
@@ -114,7 +117,9 @@ class Allocation:
     predicted_gain: float  # cross-validated relMSE of uniform / of this shape, equal cost
 
 
-def allocation_from_pilot(pilot: Moments, half: Moments, cost: np.ndarray, h: int, w: int):
+def allocation_from_pilot(
+    pilot: Moments, half: Moments, cost: np.ndarray, h: int, w: int
+) -> Allocation:
     """The shape of the sample allocation, from a pilot and one half of it (module docstring).
     cost: (P,) rays per sample of each pixel's pilot samples."""
     other = pilot - half
@@ -122,6 +127,7 @@ def allocation_from_pilot(pilot: Moments, half: Moments, cost: np.ndarray, h: in
     full = relative_variance(pilot, h, w, own=False).ravel()
     if min(half.count.min(), other.count.min()) < 2:
         return Allocation(np.ones_like(cost_nb), -1.0, 1.0)  # too few samples to tell
+    # (shape estimate from one half, the other half's own per-pixel variance to score it by)
     halves = [
         (
             relative_variance(a, h, w, own=False).ravel(),
@@ -130,25 +136,16 @@ def allocation_from_pilot(pilot: Moments, half: Moments, cost: np.ndarray, h: in
         for a, b in ((half, other), (other, half))
     ]
 
-    # Candidates: uniform sampling (None), and the estimated shape shrunk by each amount
-    # toward the cost-weighted flat shape (amount 0: n proportional to 1 / sqrt(c)).
-    def shape(rel: np.ndarray | None, amount: float) -> np.ndarray:
-        return np.ones_like(cost_nb) if rel is None else floored_shape(shrink(rel, amount), cost_nb)
+    def shape(rel: np.ndarray, amount: float) -> np.ndarray:
+        return floored_shape(shrink(rel, amount), cost_nb)
 
-    candidates = [None, *SHRINKAGES]
-    scores = [
-        sum(
-            relmse_score(shape(None if s is None else ra, s or 0.0), cost_nb, vb)
-            for ra, vb in halves
-        )
-        for s in candidates
-    ]
-    best = int(np.argmin(scores))  # ties go to the first: uniform
-    gain = scores[0] / scores[best] if scores[best] > 0 else 1.0
-    amount = candidates[best]
-    if amount is None:
-        return Allocation(shape(None, 0.0), -1.0, 1.0)
-    return Allocation(shape(full, amount), amount, gain)
+    uniform = np.ones_like(cost_nb)
+    base = sum(relmse_score(uniform, cost_nb, v) for _, v in halves)
+    scores = [sum(relmse_score(shape(r, s), cost_nb, v) for r, v in halves) for s in SHRINKAGES]
+    best = int(np.argmin(scores))
+    if not scores[best] < base:  # ties go to uniform sampling
+        return Allocation(uniform, -1.0, 1.0)
+    return Allocation(shape(full, SHRINKAGES[best]), SHRINKAGES[best], base / scores[best])
 
 
 def samples_to_add(

@@ -1,7 +1,8 @@
 """The render loop: batches of (pixel, sample) paths traced on worker threads, splatted in order.
 
 Uniform sampling walks the flat index space sample-major (all pixels of sample 0, then sample 1,
-...) in fixed batches, so the image depends on neither the thread count nor the time batches take.
+...) in equal batches (a whole number per thread, so none idles at the end), and the image depends
+on neither the thread count nor the batch size nor the time batches take.
 Each yield is one batch: callers refresh displays, check for cancellation, and may stop early;
 the film then holds every sample traced so far (a pixel's mean uses its own sample count).
 

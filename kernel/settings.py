@@ -30,9 +30,9 @@ class RenderSettings:
     time_limit: seconds; no new batch starts after it (0 = none). The film keeps what is done.
     noise_target: relative RMSE the whole image should reach (0 = off; Film.relative_rmse_estimate
         measures it). Samples then go where they reduce it most, up to `samples` per pixel
-        (render.py says how the decisions stay independent of the image's own samples, so the
+        (adaptive.py says how a pixel's count stays independent of its own samples, so its
         mean stays unbiased).
-    adaptive_min_samples: samples every pixel gets before the first adaptive decision.
+    adaptive_min_samples: the uniform pilot every pixel gets before the adaptive decision.
     """
 
     samples: int = 16
