@@ -88,7 +88,9 @@ class Renderer:
             done += add
             rounds += 1
             rel_var = film.relative_variance_per_sample()
-            estimate = float(np.sqrt((rel_var / np.maximum(film.count, 1)).mean()))
+            # As Film.relative_rmse_estimate: unknown (inf) while a pixel has fewer than 2.
+            n = film.count
+            estimate = float(np.sqrt((rel_var / n).mean())) if n.min() >= 2 else float("inf")
             film.stats["noise_target_met"] = estimate <= st.noise_target
             if estimate <= st.noise_target:
                 break

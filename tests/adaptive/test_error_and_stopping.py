@@ -131,3 +131,10 @@ def test_cancel_returns_without_waiting_for_the_batch_in_flight() -> None:
     assert film.stats["samples"] == 0  # the batch was dropped, nothing half-splatted
     assert latency < 1.0, f"returned {latency:.2f} s after the stop request"
     assert returned - t0 < 2.0
+
+
+def test_a_single_sample_never_counts_as_meeting_the_target() -> None:
+    """One sample a pixel has no variance estimate: the target is unknown, not met."""
+    film = render(scenes.cornell_box("large", 8), RenderSettings(samples=1, noise_target=0.5))
+    assert film.stats["samples"] == 64 and not film.stats["noise_target_met"]
+    assert film.stats["rel_rmse_estimate"] == math.inf
