@@ -472,11 +472,17 @@ def section_adaptive(res: Results) -> list[str]:
 
 
 ADAPTIVE_READING = [
-    "Reading it: adaptive sampling can gain at most the *ideal (rays)* column, and only where "
-    "the relative noise differs between pixels more than their cost does. The pilot's "
-    "per-pixel estimates are noisy (heavy-tailed on the small-light box), so Ember "
-    "cross-validates: an allocation that does not beat uniform sampling on held-out samples "
-    "is not used. Loose targets that the 16-spp pilot already meets leave nothing to adapt.",
+    "Reading it: the *rays* columns are exact and CPU time is proportional to them (0.78–0.80 "
+    "µs per ray, adaptive or uniform, on sunlit_shelter), so they are the cleaner measure; the "
+    "CPU columns add the machine's timing scatter (a few percent, more for sub-second "
+    "renders). No allocation can gain more than the *ideal (rays)* column, and it is only "
+    "large where the relative noise differs between pixels more than their cost does. Where "
+    "the pilot shows that structure (sunlit_shelter, cornell_large at 5% and 3%) adaptive "
+    "sampling is faster than uniform sampling, reaching most of the ideal on sunlit_shelter. "
+    "On cornell_small the ideal is 1.10 and the 16-spp pilot's heavy-tailed estimates cannot "
+    "find it: cross-validation keeps (nearly) uniform sampling, and the result ties with "
+    "uniform sampling instead of losing to it. At a loose target the pilot alone may already "
+    "meet it (cornell_large at 10%): that render *is* a uniform one.",
 ]
 
 
