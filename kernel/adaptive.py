@@ -17,12 +17,13 @@ samples and every sample reaches the image; none is spent on decisions alone.
 does, correlates its count with its own noise: a firefly buys more samples that dilute it.)
 
 Robustness. A variance estimated from a few samples is heavy-tailed, and an allocation that
-follows noise is worse than uniform (measured on the small-light Cornell box: 0.7-0.95x).
+follows noise is worse than uniform (the neighbour shape unshrunk, from a 16-spp pilot, on the
+small-light Cornell box at 64 px: 0.68-1.09x uniform's efficiency in rays, mostly below 1).
 So the shape is shrunk toward uniform by a factor chosen by cross-validation: the pilot is
 split into two halves by sample index; the shape from one half is scored by the other half's
 per-pixel variances (independent of it, so the score is an unbiased estimate of the relMSE
 that shape would give), and the shrinkage with the best score is applied to the full pilot's
-shape. Where the estimates carry no signal this picks 0, uniform sampling.
+shape. Where the estimates carry no signal, uniform sampling scores best and is kept.
 """
 
 from __future__ import annotations
@@ -50,7 +51,13 @@ class Moments:
 
     @staticmethod
     def of(film: Film) -> Moments:
-        return Moments(film.count.copy(), film.sum.copy(), film.sum_sq.copy())
+        """A view of the film's accumulators (decisions are made while nothing is splatting)."""
+        return Moments(film.count, film.sum, film.sum_sq)
+
+    def rows(self, a: int, b: int, width: int) -> Moments:
+        """Image rows [a, b): a contiguous run of pixels, as views."""
+        flat = slice(a * width, b * width)
+        return Moments(self.count[flat], self.sum[flat], self.sum_sq[flat])
 
     def __sub__(self, other: Moments) -> Moments:
         return Moments(self.count - other.count, self.sum - other.sum, self.sum_sq - other.sum_sq)
@@ -67,31 +74,55 @@ def neighbour_mean(img: np.ndarray) -> np.ndarray:
     """Mean over each pixel's up to 8 neighbours inside the image, the pixel itself excluded,
     of an (H, W, ...) array; the image mean where a pixel has no neighbour (a 1x1 image)."""
     h, w = img.shape[:2]
-    extra = ((0, 0),) * (img.ndim - 2)
-    pad = np.pad(img, ((1, 1), (1, 1)) + extra)  # zeros outside: borders are not repeated
-    ones = np.pad(np.ones((h, w)), 1)
-    total = np.zeros_like(img, dtype=np.float64)
-    count = np.zeros((h, w))
-    for i in range(3):
-        for j in range(3):
-            if i != 1 or j != 1:
-                total += pad[i : i + h, j : j + w]
-                count += ones[i : i + h, j : j + w]
-    count = count.reshape(h, w, *([1] * (img.ndim - 2)))
-    return np.where(count > 0, total / np.maximum(count, 1), img.mean(axis=(0, 1)))
+    # Zeros outside, so borders are not repeated; the centre is left out of the sum, not
+    # subtracted from it (a subtraction would leak rounding of the pixel's own value).
+    pad = np.pad(img, ((1, 1), (1, 1)) + ((0, 0),) * (img.ndim - 2))
+    band = pad[:-2] + pad[1:-1]  # 3-row sums, in place: at 1080p each temporary is 150 MB
+    band += pad[2:]
+    total = band[:, :-2] + band[:, 2:]
+    total += pad[:-2, 1:-1]
+    total += pad[2:, 1:-1]
+    # Neighbours inside the image: (pixels in the 3-row band) x (in the 3-column band) - 1.
+    in_rows = np.minimum(np.arange(h), 1) + np.minimum(h - 1 - np.arange(h), 1) + 1
+    in_cols = np.minimum(np.arange(w), 1) + np.minimum(w - 1 - np.arange(w), 1) + 1
+    count = (in_rows[:, None] * in_cols[None, :] - 1).reshape(h, w, *([1] * (img.ndim - 2)))
+    if count.max() == 0:
+        return np.broadcast_to(img.mean(axis=(0, 1)), img.shape).copy()
+    total /= count
+    return total
 
 
-def relative_variance(m: Moments, h: int, w: int, own: bool) -> np.ndarray:
-    """(H, W) relative variance per sample, s^2 / (mu^2 + eps) averaged over channels, with mu^2
-    from the neighbours' means (noise-corrected as in film.local_mean_square). s^2 is the
-    pixel's own sample variance if `own`, else the mean of its neighbours'."""
+# Rows per band of relative_variances: whole-image temporaries at 1080p are 150 MB each, and
+# first-touching fresh memory for them cost more than the arithmetic (the whole 1080p decision,
+# allocation_from_pilot: 5.9 s with whole-image arrays, 2.4 s in bands).
+BAND_ROWS = 32
+
+
+def relative_variances(m: Moments, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """(P,) relative variances per sample, s^2 / (mu^2 + eps) averaged over channels, with mu^2
+    from the neighbours' means (noise-corrected as in film.local_mean_square): with s^2 the mean
+    of the neighbours' sample variances (the allocation's estimate), and with the pixel's own
+    (the cross-validation's score). Computed in bands of rows, each with its neighbour rows."""
+    from_neighbours, own = np.empty(h * w), np.empty(h * w)
+    for a in range(0, h, BAND_ROWS):
+        b = min(a + BAND_ROWS, h)
+        lo, hi = max(a - 1, 0), min(b + 1, h)
+        nb, ow = _relative_variances_of_rows(m.rows(lo, hi, w), hi - lo, w)
+        # A neighbour row that is not the image's border was treated as one: it is cut off.
+        keep = slice((a - lo) * w, (b - lo) * w)
+        from_neighbours[a * w : b * w], own[a * w : b * w] = nb[keep], ow[keep]
+    return from_neighbours, own
+
+
+def _relative_variances_of_rows(m: Moments, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     mean, s2 = m.mean_and_variance()
     mean, s2 = mean.reshape(h, w, 3), s2.reshape(h, w, 3)
     n = np.maximum(m.count, 1).reshape(h, w, 1)
+    # One pass over the stacked channels: neighbours' mean, var of the mean, and s^2.
+    nb = neighbour_mean(np.concatenate([mean, s2 / n, s2], axis=2))
     # E[mbar^2] = mu^2 + (mean of the neighbours' var of the mean) / (neighbours), about 8.
-    mu2 = np.maximum(neighbour_mean(mean) ** 2 - neighbour_mean(s2 / n) / 8.0, 0.0)
-    spread = s2 if own else neighbour_mean(s2)
-    return (spread / (mu2 + REL_EPS)).mean(axis=2)
+    inv = 1.0 / (np.maximum(nb[..., 0:3] ** 2 - nb[..., 3:6] / 8.0, 0.0) + REL_EPS)
+    return (nb[..., 6:9] * inv).mean(axis=2).ravel(), (s2 * inv).mean(axis=2).ravel()
 
 
 def relmse_score(shape: np.ndarray, cost: np.ndarray, v: np.ndarray) -> float:
@@ -124,17 +155,12 @@ def allocation_from_pilot(
     cost: (P,) rays per sample of each pixel's pilot samples."""
     other = pilot - half
     cost_nb = np.maximum(neighbour_mean(cost.reshape(h, w)), 1.0).ravel()
-    full = relative_variance(pilot, h, w, own=False).ravel()
+    full = relative_variances(pilot, h, w)[0]
     if min(half.count.min(), other.count.min()) < 2:
         return Allocation(np.ones_like(cost_nb), -1.0, 1.0)  # too few samples to tell
     # (shape estimate from one half, the other half's own per-pixel variance to score it by)
-    halves = [
-        (
-            relative_variance(a, h, w, own=False).ravel(),
-            relative_variance(b, h, w, own=True).ravel(),
-        )
-        for a, b in ((half, other), (other, half))
-    ]
+    (nb_a, own_a), (nb_b, own_b) = relative_variances(half, h, w), relative_variances(other, h, w)
+    halves = [(nb_a, own_b), (nb_b, own_a)]
 
     def shape(rel: np.ndarray, amount: float) -> np.ndarray:
         return floored_shape(shrink(rel, amount), cost_nb)
@@ -185,7 +211,8 @@ def samples_to_add(
 
 def _bisect(pred, lo: float, hi: float, want_last_false: bool = False) -> float:
     """For a monotone predicate false at lo and true at hi: the smallest k found true, or with
-    want_last_false the largest found false (60 halvings in log space: ample for float64)."""
+    want_last_false the largest found false, to 1e-4 relative (counts to 0.01%; each step
+    costs a pass over every pixel, so a 1080p round stays in tens of milliseconds)."""
     lo = max(lo, 1e-300)
     for _ in range(60):
         mid = float(np.sqrt(lo * hi))
@@ -193,6 +220,6 @@ def _bisect(pred, lo: float, hi: float, want_last_false: bool = False) -> float:
             hi = mid
         else:
             lo = mid
-        if hi <= lo * (1 + 1e-9):
+        if hi <= lo * (1 + 1e-4):
             break
     return lo if want_last_false else hi

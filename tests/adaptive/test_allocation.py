@@ -11,11 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ember.kernel import adaptive as adaptive_module
 from ember.kernel.adaptive import (
     Moments,
     allocation_from_pilot,
     neighbour_mean,
-    relative_variance,
+    relative_variances,
     samples_to_add,
 )
 
@@ -59,11 +60,12 @@ def test_a_pixels_shape_ignores_its_own_samples() -> None:
     rng = np.random.default_rng(2)
     h, w, n = 6, 5, 16
     samples = rng.exponential(1.0, (h * w, n))
-    rel = relative_variance(moments(samples), h, w, own=False)
+    rel, _ = relative_variances(moments(samples), h, w)
     samples[13, 3] = 1e4  # a firefly in pixel 13
-    again = relative_variance(moments(samples), h, w, own=False)
-    assert again.ravel()[13] == rel.ravel()[13]
-    assert again.ravel()[12] > 10 * rel.ravel()[12]  # its neighbours see it
+    again, own = relative_variances(moments(samples), h, w)
+    assert again[13] == rel[13]
+    assert again[12] > 10 * rel[12]  # its neighbours see it
+    assert own[13] > 10 * again[13]  # the cross-validation's own-sample score does
 
 
 def test_cross_validation_keeps_uniform_sampling_without_signal() -> None:
@@ -108,3 +110,16 @@ def test_samples_to_add_meets_the_prediction_within_cap_and_growth() -> None:
     slow = samples_to_add(shape, done, rel_var, 0.05, 4096, growth=2.0)
     assert (done + slow).sum() <= 2.0 * done.sum() and slow.sum() > 0
     assert not samples_to_add(shape, np.full(p, 100), rel_var, 1e-4, 100, 4.0).any()
+
+
+@pytest.mark.parametrize("shape", [(10, 7), (1, 9), (7, 1)])
+def test_relative_variances_in_bands_equal_the_whole_image(shape, monkeypatch) -> None:
+    rng = np.random.default_rng(6)
+    h, w = shape
+    m = moments(rng.exponential(1.0, (h * w, 8)))
+    monkeypatch.setattr(adaptive_module, "BAND_ROWS", 10_000)
+    whole = relative_variances(m, h, w)
+    monkeypatch.setattr(adaptive_module, "BAND_ROWS", 3)
+    banded = relative_variances(m, h, w)
+    for x, y in zip(whole, banded, strict=True):
+        np.testing.assert_array_equal(x, y)

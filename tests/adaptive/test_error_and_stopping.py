@@ -53,6 +53,9 @@ def test_relative_rmse_estimate_is_calibrated(name, references) -> None:
         )
         se = film.standard_error()
         assert se.shape == (RES, RES, 3) and np.isfinite(se).all()
+        # The adaptive rounds' per-pixel terms add up to the same estimate.
+        terms = film.relative_variance_per_sample() / film.count
+        assert math.sqrt(terms.mean()) == pytest.approx(est, rel=1e-9)
 
 
 @pytest.mark.parametrize("name", ["cornell_large", "cornell_small", "sunlit_shelter"])
