@@ -54,6 +54,8 @@ def test_neighbour_mean_leaves_the_pixel_out(shape) -> None:
             if (a, b) != (i, j) and 0 <= a < h and 0 <= b < w
         ]
         assert base[i, j] == pytest.approx(np.mean(nb))
+    else:  # a single pixel has no neighbours: the image-wide fallback is itself
+        assert base[0, 0] == img[0, 0]
 
 
 def test_a_pixels_shape_ignores_its_own_samples() -> None:
