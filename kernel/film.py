@@ -58,17 +58,33 @@ class Film:
         else:
             where, local = np.unique(pixel, return_inverse=True)
             n = where.size
-        for c in range(3):
-            self.sum[where, c] += np.bincount(local, radiance[:, c], n)
-            self.sum_sq[where, c] += np.bincount(local, radiance[:, c] ** 2, n)
-            self.normal_sum[where, c] += np.bincount(local, normal[:, c], n)
-        self.count[where] += np.bincount(local, None, n)
-        self.alpha_sum[where] += np.bincount(local, alpha, n)
+
+        def per_channel(values: np.ndarray) -> np.ndarray:
+            return np.stack([np.bincount(local, values[:, c], n) for c in range(3)], axis=1)
+
         hit = np.isfinite(depth)
-        self.depth_sum[where] += np.bincount(local[hit], depth[hit], n)
-        self.depth_count[where] += np.bincount(local[hit], None, n)
+        increments = [
+            (self.sum, per_channel(radiance)),
+            (self.sum_sq, per_channel(radiance * radiance)),
+            (self.normal_sum, per_channel(normal)),
+            (self.count, np.bincount(local, None, n)),
+            (self.alpha_sum, np.bincount(local, alpha, n)),
+            (self.depth_sum, np.bincount(local[hit], depth[hit], n)),
+            (self.depth_count, np.bincount(local[hit], None, n)),
+        ]
         if cost is not None:
-            self.cost_sum[where] += np.bincount(local, cost, n)
+            increments.append((self.cost_sum, np.bincount(local, cost, n)))
+        # All or nothing: under bpy a Ctrl-C raises KeyboardInterrupt between any two bytecodes,
+        # and a batch half added (sums without counts) biased the partial image the render keeps
+        # (measured 9 sigma bright; tests/integration/test_engine_cancel.py).
+        saved = [acc[where].copy() for acc, _ in increments]
+        try:
+            for acc, inc in increments:
+                acc[where] += inc
+        except BaseException:
+            for (acc, _), old in zip(increments, saved, strict=True):
+                acc[where] = old
+            raise
 
     def _image(self, flat: np.ndarray) -> np.ndarray:
         return flat.reshape(self.height, self.width, *flat.shape[1:])
@@ -129,29 +145,36 @@ class Film:
 
     def relative_variance_per_sample(self) -> np.ndarray:
         """(P,) each pixel's relative variance per sample, mean over channels of
-        s^2 / (mu^2 + eps), the terms of relative_rmse_estimate: that estimate is
-        sqrt(mean(this / count)). Whole-image temporaries (adaptive rounds call it rarely)."""
+        s^2 / (mu^2 + eps) (0 where fewer than 2 samples): the terms of relative_rmse_estimate,
+        which is sqrt(mean(this / count)). In bands of rows, as that estimate."""
         h, w = self.height, self.width
-        n = np.maximum(self.count, 1).reshape(h, w, 1)
-        mean = self.sum.reshape(h, w, 3) / n
-        s2 = np.maximum(self.sum_sq.reshape(h, w, 3) - n * mean * mean, 0.0) / np.maximum(n - 1, 1)
-        mu2 = local_mean_square(mean, s2 / n)
-        return (s2 / (mu2 + REL_EPS)).mean(axis=2).ravel()
+        out = np.empty(h * w)
+        count = self.count.reshape(h, w, 1)
+        for a in range(0, h, ESTIMATE_BAND_ROWS):
+            b = min(a + ESTIMATE_BAND_ROWS, h)
+            out[a * w : b * w] = (self._relative_terms(a, b) * count[a:b]).mean(axis=2).ravel()
+        return out
 
     def _relative_mse_sum(self, a: int, b: int) -> float:
-        """Sum of var / (mu^2 + eps) over rows [a, b) (every sample count >= 2), computed from
-        rows a-1 .. b with the image's edge rows repeated, as box3 pads them."""
+        """Sum of var / (mu^2 + eps) over rows [a, b) and channels (every count >= 2)."""
+        return float(self._relative_terms(a, b).sum())
+
+    def _relative_terms(self, a: int, b: int) -> np.ndarray:
+        """(b - a, W, 3) var / (mu^2 + eps) of rows [a, b), var the variance of the mean (0
+        where n < 2), computed from rows a-1 .. b with the image's edge rows repeated, as box3
+        pads them."""
         h, w = self.height, self.width
         lo, hi = max(a - 1, 0), min(b + 1, h)
         n = self.count.reshape(h, w)[lo:hi, :, None]
         s = self.sum.reshape(h, w, 3)[lo:hi]
-        mean = s / n
+        mean = s / np.maximum(n, 1)
         # As variance(): sample variance / n, clamped (n mean^2 = s mean).
-        var = np.maximum(self.sum_sq.reshape(h, w, 3)[lo:hi] - s * mean, 0.0) / (n * (n - 1))
+        spread = np.maximum(self.sum_sq.reshape(h, w, 3)[lo:hi] - s * mean, 0.0)
+        var = spread / np.maximum(n * (n - 1), 1)
         edges = ((int(lo == a), int(hi == b)), (0, 0), (0, 0))
         mean, var = np.pad(mean, edges, mode="edge"), np.pad(var, edges, mode="edge")
         mu2 = local_mean_square(mean, var)[1:-1]  # rows a..b-1 with their true neighbours
-        return float((var[1:-1] / (mu2 + REL_EPS)).sum())
+        return var[1:-1] / (mu2 + REL_EPS)
 
 
 # Rows per band of relative_rmse_estimate (32 rows of 1920 px: about 1.5 MB per temporary).
