@@ -28,6 +28,7 @@ shape. Where the estimates carry no signal, uniform sampling scores best and is 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,13 @@ from .film import REL_EPS, Film
 # Uniform sampling (n_i equal) is always a candidate too.
 SHRINKAGES = (0.0, 0.25, 0.5, 0.75, 1.0)
 SHAPE_FLOOR = 0.1  # no pixel's share falls below this fraction of the mean share
+# Cross-validation scores are means over pixels: over ~2^18 of them (every k-th) they are as
+# good as over all 2M of a 1080p frame, at an eighth of the time.
+SCORE_PIXELS = 1 << 18
+
+
+class DecisionCancelled(Exception):
+    """A stop request arrived while the allocation was being computed."""
 
 
 @dataclass(frozen=True)
@@ -98,16 +106,27 @@ def neighbour_mean(img: np.ndarray) -> np.ndarray:
 BAND_ROWS = 32
 
 
-def relative_variances(m: Moments, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+def relative_variances(
+    m: Moments,
+    h: int,
+    w: int,
+    minus: Moments | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(P,) relative variances per sample, s^2 / (mu^2 + eps) averaged over channels, with mu^2
     from the neighbours' means (noise-corrected as in film.local_mean_square): with s^2 the mean
     of the neighbours' sample variances (the allocation's estimate), and with the pixel's own
-    (the cross-validation's score). Computed in bands of rows, each with its neighbour rows."""
+    (the cross-validation's score). Of the samples of m, less those of `minus` if given.
+    Computed in bands of rows, each with its neighbour rows; should_stop() is polled between
+    bands (raises DecisionCancelled), so a cancel never waits for a whole 1080p pass."""
     from_neighbours, own = np.empty(h * w), np.empty(h * w)
     for a in range(0, h, BAND_ROWS):
+        if should_stop is not None and should_stop():
+            raise DecisionCancelled
         b = min(a + BAND_ROWS, h)
         lo, hi = max(a - 1, 0), min(b + 1, h)
-        nb, ow = _relative_variances_of_rows(m.rows(lo, hi, w), hi - lo, w)
+        rows = m.rows(lo, hi, w) if minus is None else m.rows(lo, hi, w) - minus.rows(lo, hi, w)
+        nb, ow = _relative_variances_of_rows(rows, hi - lo, w)
         # A neighbour row that is not the image's border was treated as one: it is cut off.
         keep = slice((a - lo) * w, (b - lo) * w)
         from_neighbours[a * w : b * w], own[a * w : b * w] = nb[keep], ow[keep]
@@ -149,29 +168,41 @@ class Allocation:
 
 
 def allocation_from_pilot(
-    pilot: Moments, half: Moments, cost: np.ndarray, h: int, w: int
+    pilot: Moments,
+    half: Moments,
+    cost: np.ndarray,
+    h: int,
+    w: int,
+    should_stop: Callable[[], bool] | None = None,
 ) -> Allocation:
     """The shape of the sample allocation, from a pilot and one half of it (module docstring).
     cost: (P,) rays per sample of each pixel's pilot samples."""
-    other = pilot - half
     cost_nb = np.maximum(neighbour_mean(cost.reshape(h, w)), 1.0).ravel()
-    full = relative_variances(pilot, h, w)[0]
-    if min(half.count.min(), other.count.min()) < 2:
+    full = relative_variances(pilot, h, w, should_stop=should_stop)[0]
+    if min(half.count.min(), (pilot.count - half.count).min()) < 2:
         return Allocation(np.ones_like(cost_nb), -1.0, 1.0)  # too few samples to tell
-    # (shape estimate from one half, the other half's own per-pixel variance to score it by)
-    (nb_a, own_a), (nb_b, own_b) = relative_variances(half, h, w), relative_variances(other, h, w)
-    halves = [(nb_a, own_b), (nb_b, own_a)]
+    nb_a, own_a = relative_variances(half, h, w, should_stop=should_stop)
+    nb_b, own_b = relative_variances(pilot, h, w, minus=half, should_stop=should_stop)
+    # (shape estimate from one half, the other half's own per-pixel variance to score it by),
+    # on every k-th pixel.
+    every = slice(None, None, max(1, cost_nb.size // SCORE_PIXELS))
+    halves = [(nb_a[every], own_b[every]), (nb_b[every], own_a[every])]
+    cost_scored = cost_nb[every]
 
-    def shape(rel: np.ndarray, amount: float) -> np.ndarray:
-        return floored_shape(shrink(rel, amount), cost_nb)
+    def shape(rel: np.ndarray, amount: float, cost: np.ndarray) -> np.ndarray:
+        return floored_shape(shrink(rel, amount), cost)
 
-    uniform = np.ones_like(cost_nb)
-    base = sum(relmse_score(uniform, cost_nb, v) for _, v in halves)
-    scores = [sum(relmse_score(shape(r, s), cost_nb, v) for r, v in halves) for s in SHRINKAGES]
+    uniform = np.ones_like(cost_scored)
+    base = sum(relmse_score(uniform, cost_scored, v) for _, v in halves)
+    scores = [
+        sum(relmse_score(shape(r, s, cost_scored), cost_scored, v) for r, v in halves)
+        for s in SHRINKAGES
+    ]
     best = int(np.argmin(scores))
     if not scores[best] < base:  # ties go to uniform sampling
-        return Allocation(uniform, -1.0, 1.0)
-    return Allocation(shape(full, SHRINKAGES[best]), SHRINKAGES[best], base / scores[best])
+        return Allocation(np.ones_like(cost_nb), -1.0, 1.0)
+    amount = SHRINKAGES[best]
+    return Allocation(shape(full, amount, cost_nb), amount, base / scores[best])
 
 
 def samples_to_add(

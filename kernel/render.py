@@ -26,7 +26,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 
 import numpy as np
 
-from .adaptive import Moments, allocation_from_pilot, samples_to_add
+from .adaptive import DecisionCancelled, Moments, allocation_from_pilot, samples_to_add
 from .film import Film
 from .integrator import PreparedScene, trace_batch
 from .scene import Scene
@@ -53,6 +53,7 @@ class Renderer:
         # The odd-indexed half of the pilot, for adaptive.py's cross-validation.
         self.pilot = min(settings.adaptive_min_samples, settings.samples)
         self.pilot_half = Film(rows, cols) if self.adaptive else None
+        self._stop_requested: Callable[[], bool] = lambda: False  # set by passes()
         self.film.stats["prepare_seconds"] = time.perf_counter() - t0
 
     # ---- work generation ---------------------------------------------------------------------
@@ -96,12 +97,22 @@ class Renderer:
                 break
             if allocation is None:
                 cost = film.cost_sum / np.maximum(film.count, 1)
-                allocation = allocation_from_pilot(
-                    Moments.of(film), Moments.of(self.pilot_half), cost, film.height, film.width
-                )
+                try:
+                    allocation = allocation_from_pilot(
+                        Moments.of(film),
+                        Moments.of(self.pilot_half),
+                        cost,
+                        film.height,
+                        film.width,
+                        self._stop_requested,
+                    )
+                except DecisionCancelled:
+                    break
                 film.stats["adaptive_shrinkage"] = allocation.shrinkage
                 film.stats["adaptive_predicted_gain"] = allocation.predicted_gain
                 film.stats["adaptive_pilot"] = self.pilot
+            if self._stop_requested():
+                break  # a cancel while the round's estimate was computed
             add = samples_to_add(
                 allocation.shape, done, rel_var, st.noise_target, st.samples, GROWTH
             )
@@ -134,6 +145,8 @@ class Renderer:
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())
+
+        self._stop_requested = stop_requested  # the adaptive decisions poll it too
 
         for _ in range(st.threads):
             submit()

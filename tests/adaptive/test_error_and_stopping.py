@@ -141,3 +141,23 @@ def test_a_single_sample_never_counts_as_meeting_the_target() -> None:
     film = render(scenes.cornell_box("large", 8), RenderSettings(samples=1, noise_target=0.5))
     assert film.stats["samples"] == 64 and not film.stats["noise_target_met"]
     assert film.stats["rel_rmse_estimate"] == math.inf
+
+
+def test_a_cancel_during_the_adaptive_decision_stops_the_render() -> None:
+    """The decision polls the stop request (between bands of rows): a cancel that arrives once
+    the pilot is splatted ends the render with the pilot, before any allocation."""
+    res, pilot = 48, 8
+    settings = RenderSettings(samples=1024, noise_target=0.01, adaptive_min_samples=pilot)
+    renderer = Renderer(scenes.cornell_box("large", res), settings)
+    polls = []
+
+    def should_stop() -> bool:
+        polls.append(renderer.film.stats["samples"])
+        return renderer.film.stats["samples"] >= res * res * pilot
+
+    for _ in renderer.passes(should_stop):
+        pass
+    renderer.wait_idle()
+    stats = renderer.film.stats
+    assert stats["samples"] == res * res * pilot
+    assert "adaptive_shrinkage" not in stats and not stats["noise_target_met"]

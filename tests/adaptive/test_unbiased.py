@@ -78,7 +78,7 @@ def test_adaptive_image_mean_is_unbiased(seed, monkeypatch) -> None:
 def test_deciding_from_own_samples_is_detected_as_biased(monkeypatch) -> None:
     """The naive rule, n_i proportional to the square root of pixel i's own pilot variance."""
 
-    def from_own_samples(pilot, half, cost, h, w) -> adaptive_module.Allocation:
+    def from_own_samples(pilot, half, cost, h, w, should_stop) -> adaptive_module.Allocation:
         rel = adaptive_module.relative_variances(pilot, h, w)[1]
         return adaptive_module.Allocation(adaptive_module.floored_shape(rel, cost), 1.0, 1.0)
 
