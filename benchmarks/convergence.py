@@ -321,6 +321,14 @@ def adaptive_runs(name: str, ref: Reference, cfg: Config, log=print) -> list[Row
             counts = film.sample_counts()
             row = measure(name, "adaptive", film, cpu, ref, seed, film.stats["samples_per_pixel"])
             s = film.stats
+            # A uniform render of the same mean spp, timed right after: its CPU time per ray
+            # prices the uniform rays in the report, so the machine's drift between the
+            # ladder and these runs (10-40% on this shared machine) cancels.
+            spp = max(1, round(s["samples_per_pixel"]))
+            base_seed = seed_for(name, "adaptive-baseline", target, repeat)
+            base, base_cpu = timed_render(
+                scene, settings_for(DEFAULT_STRATEGY, spp, base_seed, cfg)
+            )
             row.extra = {
                 "target": target,
                 "repeat": repeat,
@@ -331,6 +339,7 @@ def adaptive_runs(name: str, ref: Reference, cfg: Config, log=print) -> list[Row
                 "shrinkage": s.get("adaptive_shrinkage", float("nan")),
                 "predicted_gain": s.get("adaptive_predicted_gain", float("nan")),
                 "counts": counts,  # (H, W) image samples per pixel, for the report's map
+                "uniform_cpu_per_ray": base_cpu / base.stats["rays_total"],
             }
             rows.append(row)
             log(

@@ -346,10 +346,21 @@ def uniform_cost(rows: Sequence[Row], scene: str, x: str, rel_mse: float) -> tup
     return c / rel_mse, not (ys.min() <= rel_mse <= ys.max())
 
 
+def uniform_cost_for(res: Results, r: Row, x: str) -> tuple[float, bool]:
+    """uniform_cost for adaptive run r. CPU seconds are the uniform rays priced at the CPU time
+    per ray of a uniform render timed right after r (when the run recorded one): the ladder
+    ran minutes earlier, and this shared machine's speed drifts by more than the effect."""
+    per_ray = r.extra.get("uniform_cpu_per_ray")
+    if x == TIME and per_ray:
+        rays, outside = uniform_cost(res.rows, r.scene, "rays", r.rel_mse)
+        return rays * per_ray, outside
+    return uniform_cost(res.rows, r.scene, x, r.rel_mse)
+
+
 def adaptive_speedup(res: Results, r: Row, x: str = TIME) -> float:
     """What uniform sampling needs for adaptive run r's true error, over what r spent."""
     spent = {"cpu_seconds": r.cpu_seconds, "rays": r.rays, "spp": r.spp}[x]
-    return uniform_cost(res.rows, r.scene, x, r.rel_mse)[0] / spent
+    return uniform_cost_for(res, r, x)[0] / spent
 
 
 def adaptive_groups(res: Results) -> dict[tuple[str, float], list[Row]]:
@@ -406,9 +417,11 @@ def section_adaptive(res: Results) -> list[str]:
         f"`RenderSettings(noise_target=t, samples={res.cfg.adaptive_cap})`, otherwise Ember's "
         f"defaults ({LABELS[DEFAULT_STRATEGY]}; a 16-spp pilot), {repeats} independent renders "
         "per target: mean (min–max). Speed-up = what uniform sampling with the same settings "
-        "needs for the same **true** relRMSE (CPU seconds, samples, rays: C / relMSE with C "
-        "fitted to the uniform ladder's renders within 4× of that error; `~` = outside the "
-        "ladder) over what adaptive sampling spent, pilot included. Every adaptive sample is in "
+        "needs for the same **true** relRMSE (samples, rays: C / relMSE with C fitted to the "
+        "uniform ladder's renders within 4× of that error; `~` = outside the ladder; CPU "
+        "seconds: those rays at the CPU time per ray of a uniform render of the same mean spp "
+        "timed right after each adaptive one) over what adaptive sampling spent, pilot "
+        "included. Every adaptive sample is in "
         "the image. *Shrinkage* is the cross-validated amount by which the allocation follows "
         "its estimate (1: fully, 0: only the pixels' costs, – : uniform sampling chosen, or the "
         "pilot alone met the target); *predicted* its cross-validated gain at equal rays. "
@@ -420,7 +433,7 @@ def section_adaptive(res: Results) -> list[str]:
     body = []
     for (scene, target), rows in adaptive_groups(res).items():
         ref = res.references[scene]
-        extrapolated = any(uniform_cost(res.rows, scene, TIME, r.rel_mse)[1] for r in rows)
+        extrapolated = any(uniform_cost_for(res, r, TIME)[1] for r in rows)
         mark = "~" if extrapolated else ""
         shrink = [r.extra.get("shrinkage", float("nan")) for r in rows]
         predicted = [r.extra.get("predicted_gain", float("nan")) for r in rows]
@@ -435,7 +448,7 @@ def section_adaptive(res: Results) -> list[str]:
                 f"({min(r.extra['image_spp_min'] for r in rows):.0f}–"
                 f"{max(r.extra['image_spp_max'] for r in rows):.0f})",
                 spread([r.cpu_seconds for r in rows]),
-                mark + spread([uniform_cost(res.rows, scene, TIME, r.rel_mse)[0] for r in rows]),
+                mark + spread([uniform_cost_for(res, r, TIME)[0] for r in rows]),
                 mark + spread([adaptive_speedup(res, r) for r in rows]),
                 mark + spread([adaptive_speedup(res, r, "spp") for r in rows]),
                 mark + spread([adaptive_speedup(res, r, "rays") for r in rows]),

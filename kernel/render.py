@@ -110,7 +110,6 @@ class Renderer:
                     break
                 film.stats["adaptive_shrinkage"] = allocation.shrinkage
                 film.stats["adaptive_predicted_gain"] = allocation.predicted_gain
-                film.stats["adaptive_pilot"] = self.pilot
             if self._stop_requested():
                 break  # a cancel while the round's estimate was computed
             add = samples_to_add(

@@ -161,9 +161,13 @@ def test_adaptive_and_time_limit_sections(run) -> None:
     cells = table_row(text, "## Adaptive", "cornell_large")
     lo, hi = sorted((a.rel_rmse, b.rel_rmse))
     assert cells[2] == f"{(lo + hi) / 2:.4f} ({lo:.4f}–{hi:.4f})"
-    # The uniform cost is C / relMSE with C from the ladder, so speed-up x adaptive CPU = it.
-    t_uniform = rep.uniform_cost(res.rows, "cornell_large", rep.TIME, a.rel_mse)[0]
-    assert rep.adaptive_speedup(res, a) == pytest.approx(t_uniform / a.cpu_seconds)
+    # Uniform rays from the ladder's C / relMSE, priced at the CPU time per ray of the uniform
+    # render timed right after the adaptive one.
+    rays = rep.uniform_cost(res.rows, "cornell_large", "rays", a.rel_mse)[0]
+    per_ray = a.extra["uniform_cpu_per_ray"]
+    assert 1e-8 < per_ray < 1e-4  # seconds per ray: 10 ns .. 100 us
+    assert rep.adaptive_speedup(res, a) == pytest.approx(rays * per_ray / a.cpu_seconds)
+    assert rep.adaptive_speedup(res, a, "rays") == pytest.approx(rays / a.rays)
     (t,) = res.time_limits
     # No batch starts after the limit, so the loop runs at least until it.
     assert t["seconds"] >= t["limit"] and t["passes"] >= 1
