@@ -304,14 +304,19 @@ def section_summary(res: Results) -> list[str]:
         mean_speedup = {
             k: float(np.mean([adaptive_speedup(res, r) for r in g])) for k, g in groups.items()
         }
+        in_rays = {
+            k: float(np.mean([adaptive_speedup(res, r, "rays") for r in g]))
+            for k, g in groups.items()
+        }
         faster = [k for k, v in mean_speedup.items() if v > 1.0]
         out.append(
             f"2. Noise target: true relRMSE {min(ratios):.2f}–{max(ratios):.2f}× the target over "
-            f"{len(res.adaptive)} renders (asked: within ±25% or below). Mean CPU-time speed-up "
-            f"over uniform sampling to the same true error above 1 for {len(faster)} of "
-            f"{len(groups)} scene–target pairs ("
+            f"{len(res.adaptive)} renders (asked: within ±25% or below). Mean speed-up over "
+            f"uniform sampling to the same true error, CPU time / rays, above 1 in CPU time for "
+            f"{len(faster)} of {len(groups)} scene–target pairs ("
             + ", ".join(
-                f"{scene} {target:g}: {v:.2f}×" for (scene, target), v in mean_speedup.items()
+                f"{scene} {target:g}: {v:.2f}× / {in_rays[(scene, target)]:.2f}×"
+                for (scene, target), v in mean_speedup.items()
             )
             + "); see the adaptive section."
         )
