@@ -15,12 +15,17 @@ z = -7.8 .. -9.2 over 5 seeds, and is asserted to fail; Ember's rule gave |z| < 
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 
 from ember.kernel import Renderer, RenderSettings, rng, scenes
 from ember.kernel import adaptive as adaptive_module
 from ember.kernel.integrator import BatchResult
+
+# The module, not the function ember.kernel.render that the package exports under its name.
+render_module = importlib.import_module("ember.kernel.render")
 
 RES = 48
 BRIGHT = 50.0
@@ -49,7 +54,6 @@ def synthetic_batch(ps, pixel: np.ndarray, sample: np.ndarray) -> BatchResult:
 
 
 def image_mean_z(seed: int, monkeypatch) -> tuple[float, dict]:
-    render_module = __import__("ember.kernel.render", fromlist=["trace_batch"])
     monkeypatch.setattr(render_module, "trace_batch", synthetic_batch)
     settings = RenderSettings(samples=4096, noise_target=0.2, seed=seed)
     renderer = Renderer(scenes.cornell_box("large", RES), settings)
@@ -82,7 +86,6 @@ def test_deciding_from_own_samples_is_detected_as_biased(monkeypatch) -> None:
         rel = adaptive_module.relative_variances(pilot, h, w)[1]
         return adaptive_module.Allocation(adaptive_module.floored_shape(rel, cost), 1.0, 1.0)
 
-    render_module = __import__("ember.kernel.render", fromlist=["allocation_from_pilot"])
     monkeypatch.setattr(render_module, "allocation_from_pilot", from_own_samples)
     z, _ = image_mean_z(1, monkeypatch)
     assert z < -5.0, f"the biased variant was not detected (z = {z:.2f})"
