@@ -121,10 +121,13 @@ def test_repeated_renders_do_not_leak() -> None:
     for i in range(20):
         film = render(scene, RenderSettings(samples=4, max_bounces=4, seed=i))
         assert_finite_film(film)
-        # Abandon a progressive render after its first pass (what a cancelled F12 does).
-        passes = Renderer(scene, st).passes()
+        # Abandon a progressive render after its first pass (what a cancelled F12 does). The
+        # batch still in flight finishes in the background; wait for it, then count threads.
+        renderer = Renderer(scene, st)
+        passes = renderer.passes()
         next(passes)
         passes.close()
+        renderer.wait_idle()
     gc.collect()
     growth = rss_bytes() - before
     # One render's working set here is ~10 MB; 40 more renders leaking even 1 MB each would
