@@ -71,7 +71,9 @@ def render(engine, depsgraph) -> None:
     try:
         _render_into(engine, depsgraph, result, border, t0)
     except KeyboardInterrupt:
-        last_stats.update(cancelled=True)  # during export: nothing traced, nothing to keep
+        # During export: nothing traced, nothing to keep; the result stays black.
+        wall = time.perf_counter() - t0
+        Status(engine, render_settings(scene.ember)).finish(Film(h, w), True, 0.0, wall)
     except SceneError as exc:
         engine.report({"ERROR"}, f"Ember: {exc}")
     except Exception as exc:  # noqa: BLE001 - Blender would print and swallow it
@@ -84,8 +86,12 @@ def render(engine, depsgraph) -> None:
 def _render_into(engine, depsgraph, result, border, t0: float) -> None:
     scene = depsgraph.scene_eval
     last_stats.clear()
+    settings = render_settings(scene.ember, scene.frame_current)
     if cancel_requested(engine):
-        last_stats.update(cancelled=True)  # cancelled during an earlier view layer
+        # Cancelled during an earlier view layer: this one stays black. (np.zeros only reserves
+        # the film's memory, so an empty film for the figures costs nothing.)
+        film = Film(result.resolution_y, result.resolution_x)
+        Status(engine, settings).finish(film, True, 0.0, time.perf_counter() - t0)
         return
     exported = export_scene(
         depsgraph,
@@ -102,7 +108,6 @@ def _render_into(engine, depsgraph, result, border, t0: float) -> None:
             f"exported film {cols}x{rows} does not match the render result "
             f"{result.resolution_x}x{result.resolution_y}"
         )
-    settings = render_settings(scene.ember, scene.frame_current)
     writer = ResultWriter(engine, result, exported.scene, scene.render.film_transparent)
     renderer = Renderer(exported.scene, settings)
     status = Status(engine, settings)
@@ -226,6 +231,8 @@ class Status:
         st, s = self.settings, film.stats
         if cancelled:
             return "cancelled"
+        if s.get("nothing_to_trace"):
+            return "nothing_to_trace"
         if self.timed_out or (st.time_limit and s["seconds"] >= st.time_limit):
             return "time_limit"
         if st.noise_target and s.get("noise_target_met"):

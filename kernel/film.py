@@ -27,9 +27,15 @@ class Film:
         self.depth_count = np.zeros(n)
         self.normal_sum = np.zeros((n, 3))
         self.cost_sum = np.zeros(n)  # rays cast, filled when splat is given costs
+        # Every figure a caller may read exists before the first sample: a render stopped
+        # before its first batch finished reads zeros, not a KeyError.
         self.stats = {
             "samples": 0,
+            "samples_per_pixel": 0.0,
+            "samples_per_second": 0.0,
             "rays": {},
+            "rays_total": 0,
+            "rays_per_second": 0.0,
             "seconds": 0.0,
             "rejected_samples": 0,
             "passes": 0,

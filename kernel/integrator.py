@@ -98,6 +98,14 @@ class PreparedScene:
         self.has_world = bool(self.world.sum() > 0)
         self.soft_suns = np.flatnonzero(scene.sun_lights.half_angle > 0)
         self.do_nee = not self.lights.empty
+        # A camera ray can meet nothing that is not black: no surface, no light it may see, a
+        # black world. Every sample would be exactly 0 with alpha 0 (a camera-only scene).
+        self.nothing_to_trace = (
+            self.tris.area.size == 0
+            and not area.camera_visible.any()
+            and not self.has_world
+            and not scene.sun_lights.camera_visible[self.soft_suns].any()
+        )
         self.use_mis = settings.strategy == "mis"
 
     def close(self) -> None:

@@ -122,6 +122,10 @@ class Renderer:
         """Trace batch after batch, yielding the film after each one is splatted."""
         st = self.settings
         t0 = time.perf_counter()
+        if self.prepared.nothing_to_trace:
+            self._count_untraced_samples()
+            self.prepared.close()
+            return
         work = self._adaptive_work() if self.adaptive else self._uniform_work()
         inflight: deque = deque()
         waiting = False  # at a barrier: submit nothing until the in-flight batches are splatted
@@ -175,6 +179,21 @@ class Renderer:
             pool.shutdown(wait=False, cancel_futures=True)
         self.film.stats["rel_rmse_estimate"] = self.film.relative_rmse_estimate()
         self.prepared.close()
+
+    def _count_untraced_samples(self) -> None:
+        """A scene in which no camera ray meets anything: every sample is exactly 0, with alpha
+        0 and no depth, so the film traced would be the empty film with its counts. Count them
+        without tracing (with a noise target the pilot already meets it: zero variance)."""
+        film, st = self.film, self.settings
+        per_pixel = self.pilot if self.adaptive else st.samples
+        film.count[:] = per_pixel
+        s = film.stats
+        s["nothing_to_trace"] = True
+        s["samples"] = per_pixel * film.count.size
+        s["samples_per_pixel"] = float(per_pixel)
+        s["rel_rmse_estimate"] = 0.0
+        if self.adaptive:
+            s["noise_target_met"], s["adaptive_rounds"] = True, 1
 
     def wait_idle(self) -> None:
         """Block until batches abandoned by a cancel have finished tracing (tests, tools)."""
