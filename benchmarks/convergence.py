@@ -59,13 +59,13 @@ STRATEGIES: dict[str, dict] = {
     "bsdf": {"strategy": "bsdf"},
     "nee": {"strategy": "nee", **AREA},
     "mis_balance": {"strategy": "mis", "heuristic": "balance", **AREA},
-    "mis_power1": {"strategy": "mis", "heuristic": "power", "beta": 1.0, **AREA},
-    "mis_power2": {"strategy": "mis", "heuristic": "power", "beta": 2.0, **AREA},
-    "mis_power3": {"strategy": "mis", "heuristic": "power", "beta": 3.0, **AREA},
+    "mis_power1": {"strategy": "mis", "heuristic": "power", "mis_power": 1.0, **AREA},
+    "mis_power2": {"strategy": "mis", "heuristic": "power", "mis_power": 2.0, **AREA},
+    "mis_power3": {"strategy": "mis", "heuristic": "power", "mis_power": 3.0, **AREA},
 }
 if HAS_LIGHT_SAMPLING:
     STRATEGIES["nee_solid_angle"] = {"strategy": "nee", **SOLID}
-    STRATEGIES["mis_default"] = {"strategy": "mis", "heuristic": "power", "beta": 2.0, **SOLID}
+    STRATEGIES["mis_default"] = {"strategy": "mis", "heuristic": "power", "mis_power": 2.0, **SOLID}
 # Ember's default settings: the references, and the uniform baseline of adaptive sampling.
 DEFAULT_STRATEGY = "mis_default" if HAS_LIGHT_SAMPLING else "mis_power2"
 SEED_TRIO = ("bsdf", "nee", "mis_power2")  # the seed's comparison, with the seed's light sampling

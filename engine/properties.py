@@ -38,6 +38,19 @@ STRATEGIES = (
     ),
 )
 
+PATTERNS = (
+    (
+        "SOBOL",
+        "Sobol",
+        "Owen-scrambled Sobol: stratified samples, less noise per sample (Cycles' default kind)",
+    ),
+    (
+        "INDEPENDENT",
+        "Independent",
+        "Independent random samples: more noise; the Noise pass and estimate are then exact",
+    ),
+)
+
 HEURISTICS = (
     (
         "POWER",
@@ -120,6 +133,12 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         ),
         default=0,
         min=0,
+    )
+    sampling_pattern: EnumProperty(
+        name="Pattern",
+        description="Where in each pixel and direction samples go",
+        items=PATTERNS,
+        default="SOBOL",
     )
     use_animated_seed: BoolProperty(
         name="Animated Seed",
@@ -233,8 +252,9 @@ def render_settings(props: EmberSceneSettings, frame: int = 0) -> RenderSettings
         max_bounces=props.max_bounces,
         strategy=props.strategy.lower(),
         heuristic=props.heuristic.lower(),
-        beta=props.beta,
+        mis_power=props.beta,
         seed=max(seed, 0),
+        sampler=props.sampling_pattern.lower(),
         russian_roulette=props.use_russian_roulette,
         batch_size=props.batch_size,
         threads=props.threads or os.cpu_count() or 1,

@@ -66,6 +66,7 @@ class EMBER_RENDER_PT_sampling(EmberPanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(props, "seed")
         col.prop(props, "use_animated_seed")
+        col.prop(props, "sampling_pattern")
 
 
 class EMBER_RENDER_PT_light_paths(EmberPanel, bpy.types.Panel):

@@ -1,10 +1,10 @@
-"""Scene preparation: re-centring in float64, per-triangle frames, spawn offsets.
+"""Triangle tables in the kernel frame, and where rays leaving a surface start.
 
-The scene is translated in float64 so its bounding-box centre is the origin before anything is
-cast to float32 for Embree: float32 spacing is 7.8 mm at 1e5 m but ~1e-7 relative to the scene's
-own size after re-centring (TESTING.md section 4). Spawned rays are offset along the geometric
-normal by a bound on the float32 error of the triangle's plane (pbrt-v4 section 6.8.6 bounds the
-error of the intersection; here the dominant term is rounding the corners to float32).
+Tables are (k, T) float32 rows (vec.py) gathered per hit; areas stay float64 (a float32 cross
+product has 0.27% area error at aspect ratio 1e6, and the same stored area must serve light
+sampling and the MIS lookup). Spawned rays are offset along the geometric normal by a bound on
+the float32 error of the triangle's plane (pbrt-v4 section 6.8.6 bounds the error of the
+intersection; here the dominant term is rounding the corners to float32).
 """
 
 from __future__ import annotations
@@ -13,10 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sampling import dot
+from .vec import F32, gather
 
-# Rounding a corner to float32 moves it by <= 2^-24 |v|; 2^-19 leaves a 32x margin for the plane
-# tilt this causes and for rounding the ray origin itself.
+# Rounding a corner to float32 moves it by <= 2^-24 |v|, and the hit point computed in float32
+# from barycentrics is a few ulp of the largest corner off the float64 plane; 2^-19 (16 ulp)
+# leaves a margin for the plane tilt this causes and for rounding the spawned origin itself.
 SPAWN_RELATIVE_OFFSET = 2.0**-19
 # Shadow rays stop this fraction short of their target so the target surface is not hit.
 SHADOW_SHORTEN = 2.0**-20
@@ -24,36 +25,45 @@ SHADOW_SHORTEN = 2.0**-20
 
 @dataclass(frozen=True)
 class Triangles:
-    """Re-centred float64 triangles with the quantities every stage needs."""
+    """Triangles with what every stage reads, as (k, T) float32 tables (kernel frame)."""
 
-    p0: np.ndarray  # (T, 3) corner 0
-    e1: np.ndarray  # (T, 3) corner 1 - corner 0
-    e2: np.ndarray  # (T, 3) corner 2 - corner 0
-    ng: np.ndarray  # (T, 3) unit geometric normal, right-handed ((e1 x e2) / |e1 x e2|)
+    p0: np.ndarray  # (3, T) corner 0
+    e1: np.ndarray  # (3, T) corner 1 - corner 0
+    e2: np.ndarray  # (3, T) corner 2 - corner 0
+    ng: np.ndarray  # (3, T) unit geometric normal, right-handed ((e1 x e2) / |e1 x e2|)
+    offset: np.ndarray  # (T,) spawn offset along ng
     area: np.ndarray  # (T,) float64 area
-    offset: np.ndarray  # (T,) spawn offset along ng, in metres
+
+    @property
+    def size(self) -> int:
+        return self.area.shape[0]
 
     @staticmethod
     def from_corners(corners: np.ndarray) -> Triangles:
-        """(T, 3, 3) float64 corners -> Triangles (degenerate ones get area 0 and ng = +z)."""
+        """(T, 3, 3) float64 corners -> Triangles; degenerate ones get area 0 and ng = +z."""
         p0 = corners[:, 0]
         e1 = corners[:, 1] - p0
         e2 = corners[:, 2] - p0
         cross = np.cross(e1, e2)
-        norm = np.sqrt(dot(cross, cross))
+        norm = np.sqrt((cross * cross).sum(axis=1))
         ng = np.where(norm[:, None] > 0, cross / np.where(norm > 0, norm, 1)[:, None], [0, 0, 1])
-        scale = np.abs(corners).max(axis=(1, 2))
+        scale = np.abs(corners).max(axis=(1, 2)) if corners.size else np.zeros(0)
         # The tiny absolute floor keeps the offset positive for a triangle exactly at the origin.
-        offset = SPAWN_RELATIVE_OFFSET * scale + 1e-300
-        return Triangles(p0, e1, e2, ng, 0.5 * norm, offset)
+        offset = SPAWN_RELATIVE_OFFSET * scale + 1e-30
+
+        def rows(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(a.T, dtype=F32)
+
+        return Triangles(rows(p0), rows(e1), rows(e2), rows(ng), offset.astype(F32), 0.5 * norm)
 
     def point(self, prim: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
-        """(N, 3) points from barycentrics, in float64 on the float64 triangle."""
-        return self.p0[prim] + b1[:, None] * self.e1[prim] + b2[:, None] * self.e2[prim]
+        """(3, N) float32 points of triangles `prim` at barycentrics (b1, b2): relative to
+        the triangle, so a point is within a few ulp of its largest corner of the plane."""
+        return gather(self.p0, prim) + b1 * gather(self.e1, prim) + b2 * gather(self.e2, prim)
 
 
 def scene_bounds(*point_sets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned bounds of several (N, 3) point sets; (0, 0) if all are empty."""
+    """Axis-aligned bounds of several (..., 3) point sets; (0, 0) if all are empty."""
     pts = [p.reshape(-1, 3) for p in point_sets if p.size]
     if not pts:
         return np.zeros(3), np.zeros(3)
@@ -63,7 +73,17 @@ def scene_bounds(*point_sets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+def unit_scale(peak: float) -> float:
+    """A power of two k with k * peak in [1, 2): the kernel frame's scale for a scene whose
+    largest re-centred coordinate is `peak`. A power of two only changes exponents, so every
+    value keeps its mantissa; 1 for an empty or degenerate scene."""
+    if not (np.isfinite(peak) and peak > 0):
+        return 1.0
+    return float(2.0 ** -np.floor(np.log2(peak)))
+
+
 def spawn(p: np.ndarray, ng: np.ndarray, offset: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Origins for rays leaving p in direction w: moved off the surface to w's side."""
-    side = np.where(dot(w, ng) >= 0, 1.0, -1.0)
-    return p + (side * offset)[:, None] * ng
+    """(3, N) origins for rays leaving (3, N) points p in directions w: moved off the surface to
+    w's side by `offset` along the unit geometric normal ng."""
+    side = np.where(ng[0] * w[0] + ng[1] * w[1] + ng[2] * w[2] >= 0, offset, -offset)
+    return p + side * ng

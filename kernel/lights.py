@@ -1,12 +1,18 @@
-"""Light selection and sampling for next-event estimation, and the matching pdf lookups for MIS.
+"""Lights: where next-event estimation samples them, and the pdfs and emission BSDF rays find.
 
-One alias table over every light ("entries": emitting triangles, point/spot lights, suns, the
-world) weighted by emitted power, as in the seed renderer; PBRT 4th ed. section 12.6.2 (power
-light sampler). Triangle points are uniform in area, converted to solid angle by
-pdf_w = pdf_A d^2 / |cos theta_l| (Veach 1997, eq. 8.10). Every pdf is in solid angle at the
-shading point and already includes the light's selection probability; delta lights report their
-selection probability alone and `is_delta`. The area, normal and pmf used when sampling are the
-same stored float64 numbers the BSDF-hit lookup uses, so the two MIS pdfs agree to rounding.
+Each kind of light owns its sampling, its emission lookup and its pdf: emitting triangles (mesh
+emitters, two-sided, and Blender area lights, one-sided), point and spot lights (delta, or of
+radius r as a sphere or as Blender's soft-falloff disk, Cycles' light/point.h), suns (delta or
+a cone of half-angle a) and a uniform world. One alias table over every light ("entries"),
+weighted by emitted power, picks which one a sample goes to (PBRT 4th ed. section 12.6.2,
+power light sampler; the seed renderer did the same).
+
+Conventions: the kernel frame (prepare.py) and radiance divided by the scene's radiance scale;
+every pdf is per steradian at the shading point and already includes the light's selection
+probability, delta lights report the selection probability alone and `is_delta`. Triangle
+points are uniform in area, pdf_w = pdf_A d^2 / |cos theta_l| (Veach 1997, eq. 8.10), or uniform
+in solid angle where the triangle is large and near (Arvo 1995). The stored numbers sampling
+reads are the ones the BSDF-hit lookups read, so both MIS pdfs agree to rounding.
 """
 
 from __future__ import annotations
@@ -16,21 +22,23 @@ from dataclasses import dataclass
 import numpy as np
 
 from .alias import AliasTable
-from .geometry import SHADOW_SHORTEN, Triangles
 from .sampling import (
+    INV_2PI,
     INV_4PI,
-    coordinate_frame,
-    dot,
-    spherical_triangle_area,
+    one_minus_cos_from_sin2,
+    ray_triangle_barycentrics,
+    spherical_triangle,
+    square_to_concentric_disk,
     square_to_spherical_triangle,
     square_to_triangle,
     square_to_uniform_cone,
     square_to_uniform_sphere,
 )
+from .vec import F32, dot, frame, gather, normalize
 
 KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD = 0, 1, 2, 3
-# Solid-angle sampling of triangles where they subtend between these (sr): below, area sampling is
-# as good and Arvo's trigonometry loses precision; near a hemisphere the warp degenerates
+# Solid-angle sampling of triangles where they subtend between these (sr): below, area sampling
+# is as good and Arvo's trigonometry loses precision; near a hemisphere the warp degenerates
 # (pbrt-v4 Triangle::MinSphericalSampleArea / MaxSphericalSampleArea).
 MIN_SPHERICAL_AREA, MAX_SPHERICAL_AREA = 3e-4, 6.22
 # ... and only where longest_edge^2 > SPHERICAL_NEARNESS * distance_to_plane^2 (see _spherical).
@@ -47,267 +55,416 @@ def channel_sum(rgb: np.ndarray) -> np.ndarray:
 
 @dataclass
 class LightSample:
-    """NEE samples: contribution = f * cos * radiance / pdf (times the MIS weight)."""
+    """NEE samples of N shading points: contribution = f cos le / pdf (times the MIS weight)."""
 
-    wi: np.ndarray  # (N, 3) unit direction to the light
-    dist: np.ndarray  # (N,) shadow-ray length (DISTANT for lights at infinity)
-    radiance: np.ndarray  # (N, 3) radiance (area) or irradiance-like value (delta) arriving
-    pdf: np.ndarray  # (N,) solid-angle pdf incl. selection, or the pmf alone for delta lights
+    wi: np.ndarray  # (3, N) unit direction to the light
+    dist: np.ndarray  # (N,) distance to the sampled point (DISTANT for lights at infinity)
+    le: np.ndarray  # (3, N) float64 radiance arriving (area), or irradiance (delta lights)
+    pdf: np.ndarray  # (N,) solid-angle pdf incl. selection, or the selection pmf (delta)
     is_delta: np.ndarray  # (N,) bool
     valid: np.ndarray  # (N,) bool; invalid samples contribute nothing
     target_offset: np.ndarray  # (N,) how far short of the target the shadow ray must stop
 
+    @staticmethod
+    def empty(n: int) -> LightSample:
+        z = np.zeros
+        return LightSample(
+            z((3, n), F32),
+            np.full(n, DISTANT, F32),
+            z((3, n)),
+            np.ones(n, F32),
+            z(n, bool),
+            z(n, bool),
+            z(n, F32),
+        )
 
-def longest_edge_squared(t: Triangles) -> np.ndarray:
-    """(T,) squared length of each triangle's longest edge."""
-    e3 = t.e2 - t.e1
-    return np.maximum(np.maximum(dot(t.e1, t.e1), dot(t.e2, t.e2)), dot(e3, e3))
+    def put(self, sel, wi, dist, le, pdf, valid, is_delta=False, target_offset=0.0) -> None:
+        """Write the samples of lanes `sel` (a slice or an index array)."""
+        self.wi[:, sel], self.dist[sel], self.le[:, sel], self.pdf[sel] = wi, dist, le, pdf
+        self.valid[sel], self.is_delta[sel], self.target_offset[sel] = (
+            valid,
+            is_delta,
+            target_offset,
+        )
+
+
+# ---- emitting triangles ----------------------------------------------------------------------
+
+
+class TriangleEmitters:
+    """Emitting triangles: mesh emitters (two-sided) then area-light triangles (one-sided,
+    light leaves the right-hand normal's side). One packed (16, E) float32 table, gathered once
+    per sample: p0, e1, e2, ng, area, spawn offset, two-sided, longest edge^2; the radiance is
+    float64 (3, E), as all emission: sums of radiance stay exact to float64 rounding."""
+
+    P0, E1, E2, NG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+    AREA, OFFSET, TWO_SIDED, EDGE2 = 12, 13, 14, 15
+
+    def __init__(self, tris, radiance: np.ndarray, two_sided: np.ndarray, solid_angle: bool):
+        self.size = tris.size
+        self.solid_angle = solid_angle
+        e3 = tris.e2 - tris.e1
+        edge2 = np.maximum(np.maximum(dot(tris.e1, tris.e1), dot(tris.e2, tris.e2)), dot(e3, e3))
+        self.table = np.concatenate(
+            [
+                tris.p0,
+                tris.e1,
+                tris.e2,
+                tris.ng,
+                tris.area[None],
+                tris.offset[None],
+                two_sided[None],
+                edge2[None],
+            ]
+        ).astype(F32)
+        self.radiance = np.ascontiguousarray(radiance.T, np.float64)
+        self.area = tris.area  # float64; the table's float32 copy is what pdfs read
+        self.power = np.pi * tris.area * channel_sum(radiance) * np.where(two_sided, 2.0, 1.0)
+        self.pmf = np.zeros(self.size)  # set by LightSampler
+
+    def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
+        g = gather(self.table, idx)
+        p0, e1, e2, ng = g[self.P0], g[self.E1], g[self.E2], g[self.NG]
+        b = square_to_triangle(u)
+        near, sph = self._spherical(p, p0, e1, e2, ng, g[self.EDGE2])
+        omega = np.ones(p.shape[1], F32)
+        if near.size:
+            a, bb, c, om = sph
+            chosen = (om > MIN_SPHERICAL_AREA) & (om < MAX_SPHERICAL_AREA)
+            near, a, bb, c, om = near[chosen], a[:, chosen], bb[:, chosen], c[:, chosen], om[chosen]
+            w = square_to_spherical_triangle(u[:, near], a, bb, c, om)
+            b[:, near] = ray_triangle_barycentrics(p[:, near], w, p0[:, near], e1[:, near],
+                                                   e2[:, near])  # fmt: skip
+            omega[near] = om
+        spherical = np.zeros(p.shape[1], bool)
+        spherical[near] = True
+        q = p0 + b[0] * e1 + b[1] * e2
+        wi, dist = normalize(q - p)
+        cos_l = -dot(wi, ng)
+        facing = np.where(g[self.TWO_SIDED] > 0, np.abs(cos_l), cos_l)
+        # A light seen edge-on has pdf -> inf and contribution -> 0: rejected, not divided by 0.
+        ok = (dist > 0) & (facing > 0)
+        pmf = self.pmf_of(idx)
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            pdf = np.where(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
+        ok &= np.isfinite(pdf) & (pdf > 0)
+        offset = g[self.OFFSET] / np.maximum(np.abs(cos_l), F32(1e-2))
+        out.put(sel, wi, dist, gather(self.radiance, idx), pdf, ok, target_offset=offset)
+
+    def pmf_of(self, idx: np.ndarray) -> np.ndarray:
+        return np.take(self.pmf32, idx, mode="wrap")
+
+    def _spherical(self, p, p0, e1, e2, ng, edge2):
+        """The lanes where a triangle is near enough to consider sampling it by solid angle,
+        and its spherical triangle there (lanes with a solid angle in [MIN_SPHERICAL_AREA,
+        MAX_SPHERICAL_AREA] use it). As Cycles does (light/triangle.h, triangle_light_sample),
+        only where the triangle is large for its distance: farther away 1/d^2 hardly varies
+        over it, and area sampling is as good at a third of the cost."""
+        if not self.solid_angle:
+            return np.zeros(0, np.int64), None
+        plane = dot(p - p0, ng)
+        near = np.flatnonzero(edge2 > SPHERICAL_NEARNESS * plane * plane)
+        if near.size == 0:
+            return near, None
+        v0 = p0[:, near]
+        return near, spherical_triangle(p[:, near], v0, v0 + e1[:, near], v0 + e2[:, near])
+
+    def pdf(self, idx: np.ndarray, p_from: np.ndarray, dist: np.ndarray, cos_l: np.ndarray):
+        """(N,) NEE pdf of reaching emitter `idx` from p_from at distance `dist` with cosine
+        cos_l at the light: the sampler's own decision, from the same stored numbers."""
+        g = gather(self.table, idx)
+        pmf = self.pmf_of(idx)
+        denom = np.abs(cos_l) * g[self.AREA]
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            pdf = np.where(denom > 0, pmf * dist * dist / denom, np.inf)
+            near, sph = self._spherical(
+                p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG], g[self.EDGE2]
+            )
+            if near.size:
+                om = sph[3]
+                chosen = (om > MIN_SPHERICAL_AREA) & (om < MAX_SPHERICAL_AREA)
+                pdf[near[chosen]] = pmf[near[chosen]] / om[chosen]
+        return pdf
+
+
+# ---- point and spot lights -------------------------------------------------------------------
+
+
+def smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0, 1)
+    return x * x * (3 - 2 * x)
+
+
+class PointEmitters:
+    """Point and spot lights (Cycles' light/point.h and light/spot.h). Radius 0: a delta light of
+    intensity I. Radius r > 0: radiance I / (pi r^2), either a sphere (sampled uniformly in the
+    cone it subtends; from inside, uniformly over all directions) or, with soft falloff, a disk
+    of radius r facing the shading point (sampled uniformly in area). Spots multiply by
+    smoothstep((cos - cos_half) / smooth) of the direction from the light to the point. Lights
+    do not block rays."""
+
+    def __init__(self, lights) -> None:
+        self.size = lights.position.shape[0]
+        self.position = np.ascontiguousarray(lights.position.T, F32)
+        self.radius = lights.radius.astype(F32)
+        self.is_disk = lights.soft_falloff & (lights.radius > 0)
+        self.is_sphere = ~lights.soft_falloff & (lights.radius > 0)
+        r2 = np.where(lights.radius > 0, np.pi * lights.radius**2, 1.0)
+        # Delta lights carry intensity; the others radiance (the same far-field intensity).
+        self.emission = np.ascontiguousarray(
+            (lights.intensity / np.where(lights.radius > 0, r2, 1.0)[:, None]).T, np.float64
+        )
+        self.axis = np.ascontiguousarray(lights.spot_direction.T, F32)
+        self.cos_half = lights.cos_half_angle.astype(F32)
+        self.inv_smooth = (1 / np.where(lights.spot_smooth > 0, lights.spot_smooth, 1)).astype(F32)
+        self.has_smooth = lights.spot_smooth > 0
+        self.camera_visible = lights.camera_visible
+        self.power = 4 * np.pi * channel_sum(lights.intensity)
+        self.pmf = np.zeros(self.size)
+        self.areal = np.flatnonzero(lights.radius > 0)  # what BSDF rays can hit
+
+    def spot(self, idx, w_from_light: np.ndarray) -> np.ndarray:
+        """(N,) spot cone attenuation of lights idx for directions leaving them (1 for points)."""
+        cos_half = self.cos_half.take(idx)
+        cos_a = dot(w_from_light, gather(self.axis, idx))
+        edge = np.where(
+            self.has_smooth.take(idx), smoothstep((cos_a - cos_half) * self.inv_smooth.take(idx)), 1
+        )
+        return np.where(cos_half <= -1, 1, np.where(cos_a > cos_half, edge, 0)).astype(F32)
+
+    def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
+        c = gather(self.position, idx)
+        r = self.radius.take(idx)
+        to_p, d = normalize(p - c)
+        pmf = self.pmf.take(idx).astype(F32)
+        wi, dist = normalize(c - p)
+        pdf = pmf.copy()
+        le = gather(self.emission, idx) / np.where(r > 0, 1, np.maximum(d * d, F32(1e-30)))
+        disk, sphere = self.is_disk.take(idx), self.is_sphere.take(idx)
+        if disk.any():
+            s = np.flatnonzero(disk)
+            wi[:, s], dist[s], pdf[s] = _sample_disk(p[:, s], c[:, s], to_p[:, s], r[s], u[:, s])
+        if sphere.any():
+            s = np.flatnonzero(sphere)
+            wi[:, s], dist[s], pdf[s] = _sample_sphere(p[:, s], c[:, s], d[s], r[s], u[:, s])
+        pdf = np.where(r > 0, pdf * pmf, pmf)
+        le = le * self.spot(idx, -wi)
+        ok = (d > 0) & (pdf > 0) & np.isfinite(pdf) & (le.max(axis=0) > 0)
+        out.put(sel, wi, dist, le, pdf, ok, is_delta=r == 0)
+
+    def intersect(self, o, d, tmax, camera: bool):
+        """For rays (3, N) from o along unit d up to tmax: (light, t, le, pdf) of the first light
+        of radius > 0 each ray meets, light -1 where none; pdf is the NEE pdf of that direction
+        from o (incl. selection). Cycles also tests every such light per ray (lights_intersect)."""
+        n = o.shape[1]
+        best, t_best = np.full(n, -1), np.array(tmax, F32)
+        for k in self.areal:
+            if camera and not self.camera_visible[k]:
+                continue
+            c, r = self.position[:, k : k + 1], self.radius[k]
+            t = _ray_disk(o, d, c, r) if self.is_disk[k] else _ray_sphere(o, d, c, r)
+            closer = (t > 0) & (t < t_best)
+            best = np.where(closer, k, best)
+            t_best = np.where(closer, t, t_best)
+        hit = np.flatnonzero(best >= 0)
+        k = best[hit]
+        le = gather(self.emission, k) * self.spot(k, -d[:, hit])
+        return hit, k, le, self.pdf_of_direction(k, o[:, hit], d[:, hit], t_best[hit])
+
+    def pdf_of_direction(self, k, o, d, t) -> np.ndarray:
+        """NEE pdf (incl. selection) of direction d from o reaching light k at distance t."""
+        c = gather(self.position, k)
+        r = self.radius.take(k)
+        to_o, dist = normalize(o - c)
+        pmf = self.pmf.take(k).astype(F32)
+        inside = dist <= r
+        cone = one_minus_cos_from_sin2((r * r) / np.maximum(dist * dist, F32(1e-30)))
+        sphere_pdf = np.where(inside, INV_4PI, INV_2PI / np.maximum(cone, F32(1e-30)))
+        cos_l = np.abs(dot(to_o, d))
+        disk_pdf = t * t / np.maximum(np.pi * r * r * cos_l, F32(1e-30))
+        return np.where(self.is_disk.take(k), disk_pdf, sphere_pdf).astype(F32) * pmf
+
+
+def _sample_disk(p, c, to_p, r, u):
+    """A point uniform on the disk of radius r at c facing p: (wi, dist, solid-angle pdf)."""
+    s, t = frame(to_p)
+    xy = square_to_concentric_disk(u) * r
+    q = c + xy[0] * s + xy[1] * t
+    wi, dist = normalize(q - p)
+    cos_l = -dot(wi, to_p)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pdf = dist * dist / (np.pi * r * r * cos_l)
+    return wi, dist, np.where(cos_l > 0, pdf, 0)
+
+
+def _sample_sphere(p, c, d, r, u):
+    """A direction uniform in the cone a sphere subtends from p outside it (uniform over the
+    sphere of directions from inside): (wi, distance to the sphere along it, pdf)."""
+    axis, _ = normalize(c - p)
+    inside = d <= r
+    one_minus = np.where(inside, 2, one_minus_cos_from_sin2((r * r) / np.maximum(d * d, 1e-30)))
+    local = np.where(inside, square_to_uniform_sphere(u), square_to_uniform_cone(u, one_minus))
+    s, t = frame(axis)
+    wi = local[0] * s + local[1] * t + local[2] * axis
+    cos_t = local[2]
+    # Law of cosines: the near root from outside, the far one (the exit) from inside.
+    root = np.sqrt(np.maximum(0, r * r - d * d + d * d * cos_t * cos_t))
+    dist = d * cos_t - np.where(inside, -root, root)
+    pdf = np.where(inside, INV_4PI, INV_2PI / np.maximum(one_minus, 1e-30))
+    return wi, dist, pdf
+
+
+def _ray_sphere(o, d, c, r):
+    """(N,) distance along unit d from o to the sphere (c, r): the near root from outside, the
+    exit from inside; -1 on a miss (Cycles' ray_sphere_intersect)."""
+    to_c = c - o
+    d_cos = dot(to_c, d)
+    d2 = dot(to_c, to_c)
+    perp = to_c - d_cos * d
+    sin2 = dot(perp, perp)
+    outside = d2 > r * r
+    root = np.sqrt(np.maximum(0, r * r - sin2))
+    t = d_cos - np.where(outside, root, -root)
+    miss = (sin2 > r * r) | (outside & (d_cos < 0))
+    return np.where(miss, -1, t)
+
+
+def _ray_disk(o, d, c, r):
+    """(N,) distance along unit d from o to the disk (c, r) facing o; -1 on a miss."""
+    n, _ = normalize(o - c)
+    cos_l = -dot(n, d)
+    dp = dot(o - c, n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = dp / cos_l
+    q = o + t * d - c
+    hit = (cos_l > 0) & (t > 0) & (dot(q, q) < r * r)
+    return np.where(hit, t, -1)
+
+
+# ---- suns and the world ----------------------------------------------------------------------
+
+
+class SunEmitters:
+    """Distant lights: a direction (delta) or a cone of half-angle a, whose disk radiance
+    E / (pi sin^2 a) gives irradiance E at normal incidence (Blender's sun), sampled uniformly
+    in the cone."""
+
+    def __init__(self, suns, scene_radius: float) -> None:
+        self.size = suns.direction.shape[0]
+        self.direction = np.ascontiguousarray(suns.direction.T, F32)
+        half = suns.half_angle
+        self.soft = half > 0
+        self.one_minus_cos = np.where(self.soft, 2 * np.sin(half / 2) ** 2, 0).astype(F32)
+        sin2 = np.sin(half) ** 2
+        radiance = suns.irradiance / np.where(sin2 > 0, np.pi * sin2, 1.0)[:, None]
+        self.emission = np.ascontiguousarray(
+            np.where(self.soft[:, None], radiance, suns.irradiance).T, np.float64
+        )
+        self.camera_visible = suns.camera_visible
+        self.power = np.pi * max(scene_radius, 1e-30) ** 2 * channel_sum(suns.irradiance)
+        self.pmf = np.zeros(self.size)
+
+    def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
+        axis = gather(self.direction, idx)
+        one_minus = self.one_minus_cos.take(idx)
+        soft = self.soft.take(idx)
+        s, t = frame(axis)
+        local = square_to_uniform_cone(u, one_minus)
+        wi = np.where(soft, local[0] * s + local[1] * t + local[2] * axis, axis)
+        pmf = self.pmf.take(idx).astype(F32)
+        pdf = np.where(soft, pmf * (INV_2PI / np.where(soft, one_minus, 1)), pmf)
+        out.put(sel, wi, DISTANT, gather(self.emission, idx), pdf, pdf > 0, is_delta=~soft)
+
+    def escaped(self, k: int, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(inside, pdf) of soft sun k for escaped rays along d (3, N): whether each ray sees
+        its disk, and the NEE pdf of that direction (0 if it is never light-sampled)."""
+        # |d - axis|^2 = 2 (1 - cos): the chord keeps a narrow cone's edge precise in float32
+        # (1 - d . axis rounds at 6e-8, 0.5% of the real sun's 1 - cos).
+        chord = d - self.direction[:, k : k + 1]
+        inside = dot(chord, chord) <= 2 * self.one_minus_cos[k]
+        pdf = F32(self.pmf[k] * INV_2PI / self.one_minus_cos[k])
+        return inside, np.where(inside, pdf, F32(0))
+
+
+class WorldEmitter:
+    """A uniform environment of radiance L, sampled uniformly over the sphere."""
+
+    def __init__(self, radiance: np.ndarray, scene_radius: float) -> None:
+        self.radiance = np.asarray(radiance, np.float64).reshape(3, 1)
+        self.present = bool(self.radiance.sum() > 0)
+        self.power = 4 * np.pi**2 * max(scene_radius, 1e-30) ** 2 * float(channel_sum(radiance))
+        self.pmf = 0.0
+
+    def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
+        n = u.shape[1]
+        pdf = np.full(n, F32(self.pmf * INV_4PI))
+        le = np.broadcast_to(self.radiance, (3, n))
+        out.put(sel, square_to_uniform_sphere(u), DISTANT, le, pdf, pdf > 0)
+
+    def pdf(self) -> float:
+        return self.pmf * INV_4PI
+
+
+# ---- selection -------------------------------------------------------------------------------
 
 
 class LightSampler:
-    """All of a scene's lights behind one power-weighted alias table.
+    """Every light of a scene behind one power-weighted alias table. Builds nothing for an
+    unlit scene (`empty`). include_area=False (BSDF-only rendering) leaves lights BSDF rays can
+    hit to BSDF sampling; delta lights, which no BSDF ray reaches, are still sampled."""
 
-    emitters: Triangles of every emitting triangle (mesh emitters first, then area lights),
-    radiance (E, 3), two_sided (E,). Builds nothing for an unlit scene (`empty`).
-    """
-
-    def __init__(
-        self,
-        emitters: Triangles,
-        radiance: np.ndarray,
-        two_sided: np.ndarray,
-        points,
-        suns,
-        world_radiance: np.ndarray,
-        scene_radius: float,
-        include_area: bool = True,
-        solid_angle: bool = True,
-    ) -> None:
-        self.tri = emitters
-        self.solid_angle = solid_angle
-        self.tri_radiance = radiance
-        self.tri_two_sided = two_sided
-        self.n_tri = radiance.shape[0]
-        # The same stored float64 area and normal serve sampling and the MIS lookup.
-        self._tri_packed = np.column_stack(
-            [
-                emitters.p0,
-                emitters.e1,
-                emitters.e2,
-                emitters.ng,
-                radiance,
-                emitters.area,
-                emitters.offset,
-                two_sided.astype(np.float64),
-                longest_edge_squared(emitters),
-            ]
-        )
-        self.points = points
-        self.n_point = points.position.shape[0]
-        self.suns = suns
-        self.n_sun = suns.direction.shape[0]
-        self.sun_cos_max = np.cos(suns.half_angle)
-        # Disk radiance giving irradiance E at normal incidence: E / (pi sin^2 theta_max).
-        sin2 = np.sin(suns.half_angle) ** 2
-        self.sun_radiance = suns.irradiance / np.where(sin2 > 0, np.pi * sin2, 1.0)[:, None]
-        self.world = np.asarray(world_radiance, np.float64)
-        self.has_world = bool(self.world.sum() > 0)
-
-        r2 = max(scene_radius, 1e-30) ** 2
-        # Emitted power (PBRT 4e: Triangle/Diffuse area light, point, distant, uniform infinite).
-        w_tri = np.pi * emitters.area * channel_sum(radiance) * np.where(two_sided, 2.0, 1.0)
-        w_point = 4 * np.pi * channel_sum(points.intensity)
-        w_sun = np.pi * r2 * channel_sum(suns.irradiance)
-        w_world = np.array([4 * np.pi * np.pi * r2 * self.world.sum()]) if self.has_world else []
+    def __init__(self, triangles, points, suns, world, include_area: bool = True) -> None:
+        self.triangles, self.points, self.suns, self.world = triangles, points, suns, world
+        w_tri = triangles.power
+        w_point = points.power
+        w_sun = suns.power
+        w_world = np.array([world.power]) if world.present else np.zeros(0)
         if not include_area:
-            # BSDF-only rendering: lights a BSDF ray can hit are left to BSDF sampling; delta
-            # lights, which no BSDF ray can reach, are still sampled directly.
             w_tri = np.zeros_like(w_tri)
-            w_sun = np.where(suns.half_angle > 0, 0.0, w_sun)
-            w_world = np.zeros_like(np.asarray(w_world, np.float64))
-        weights = np.concatenate([w_tri, w_point, w_sun, np.asarray(w_world, np.float64)])
-        self.kind = np.concatenate(
-            [
-                np.full(self.n_tri, KIND_TRIANGLE),
-                np.full(self.n_point, KIND_POINT),
-                np.full(self.n_sun, KIND_SUN),
-                np.full(len(w_world), KIND_WORLD),
-            ]
-        ).astype(np.int8)
-        self.local = np.concatenate(
-            [
-                np.arange(self.n_tri),
-                np.arange(self.n_point),
-                np.arange(self.n_sun),
-                np.arange(len(w_world)),
-            ]
-        ).astype(np.int64)
+            w_point = np.where(points.radius > 0, 0.0, w_point)
+            w_sun = np.where(suns.soft, 0.0, w_sun)
+            w_world = np.zeros_like(w_world)
+        parts = (w_tri, w_point, w_sun, w_world)
+        weights = np.concatenate(parts)
+        self.kind = np.concatenate([np.full(w.size, k, np.int8) for k, w in enumerate(parts)])
+        self.local = np.concatenate([np.arange(w.size) for w in parts])
         self.empty = not (weights.size and np.isfinite(weights).all() and weights.max() > 0)
         self.table = None if self.empty else AliasTable.build(weights)
         self.pmf = np.zeros(weights.size) if self.empty else self.table.pmf
-        self.pmf_tri = self.pmf[: self.n_tri]
-        self.pmf_sun = self.pmf[self.n_tri + self.n_point : self.n_tri + self.n_point + self.n_sun]
-        self.pmf_world = float(self.pmf[-1]) if self.has_world and not self.empty else 0.0
-        self._samplers = {
-            KIND_TRIANGLE: self._sample_triangles,
-            KIND_POINT: self._sample_points,
-            KIND_SUN: self._sample_suns,
-            KIND_WORLD: self._sample_world,
+        starts = np.cumsum([0, *[w.size for w in parts]])
+        triangles.pmf = self.pmf[starts[0] : starts[1]]
+        triangles.pmf32 = triangles.pmf.astype(F32)
+        points.pmf = self.pmf[starts[1] : starts[2]]
+        suns.pmf = self.pmf[starts[2] : starts[3]]
+        world.pmf = float(self.pmf[starts[3]]) if w_world.size else 0.0
+        self.by_kind = {
+            KIND_TRIANGLE: triangles,
+            KIND_POINT: points,
+            KIND_SUN: suns,
+            KIND_WORLD: world,
         }
-        self.kinds_present = (
-            set() if self.empty else set(np.unique(self.kind[self.pmf > 0]).tolist())
-        )
+        present = np.unique(self.kind[self.pmf > 0]) if not self.empty else []
+        self.kinds_present = [int(k) for k in present]
+        self.single_entry = not self.empty and int((self.pmf > 0).sum()) == 1
 
-    # ---- NEE ---------------------------------------------------------------------------------
-    def sample(self, p: np.ndarray, u_pick: np.ndarray, u: np.ndarray) -> LightSample:
-        """One light sample for each (N, 3) shading point; u_pick (N,), u (N, 2) uniforms."""
-        n = p.shape[0]
-        out = LightSample(
-            np.zeros((n, 3)),
-            np.full(n, DISTANT),
-            np.zeros((n, 3)),
-            np.ones(n),
-            np.zeros(n, bool),
-            np.zeros(n, bool),
-            np.zeros(n),
-        )
-        entry = self.table.sample(u_pick)
+    def sample(self, p: np.ndarray, u: np.ndarray, u_pick: np.ndarray | None) -> LightSample:
+        """One light sample for each (3, N) shading point: u (2, N) for the point on the light,
+        u_pick (N,) float64 for the choice of light (None when the scene has one light)."""
+        n = p.shape[1]
+        out = LightSample.empty(n)
+        if u_pick is None:
+            entry = np.full(n, int(np.argmax(self.pmf)))
+        else:
+            entry = self.table.sample(u_pick)
         if len(self.kinds_present) == 1:
             # One kind of light (the common case): no partition, no gather of the inputs.
-            fn = self._samplers[next(iter(self.kinds_present))]
-            fn(out, slice(None), p, self.local[entry], self.pmf[entry], u)
+            kind = self.by_kind[self.kinds_present[0]]
+            kind.sample(out, slice(None), p, self.local.take(entry), u)
             return out
-        kind = self.kind[entry]
-        for k, fn in self._samplers.items():
-            if k not in self.kinds_present:
-                continue  # model only what the scene has
-            sel = np.flatnonzero(kind == k)
+        kinds = self.kind.take(entry)
+        for k in self.kinds_present:
+            sel = np.flatnonzero(kinds == k)
             if sel.size:
-                fn(out, sel, p[sel], self.local[entry[sel]], self.pmf[entry[sel]], u[sel])
+                idx = self.local.take(entry[sel])
+                self.by_kind[k].sample(out, sel, p[:, sel], idx, u[:, sel])
         return out
-
-    def _sample_triangles(self, out, sel, p, idx, pmf, u):
-        b = square_to_triangle(u)
-        g = self._tri_packed[idx]  # one row gather instead of seven
-        p0, e1, e2, ng, radiance = g[:, 0:3], g[:, 3:6], g[:, 6:9], g[:, 9:12], g[:, 12:15]
-        area, offset, two_sided = g[:, 15], g[:, 16], g[:, 17] > 0
-        omega, spherical = self._spherical(p, p0, e1, e2, ng, g[:, 18])
-        if spherical.any():
-            s = np.flatnonzero(spherical)
-            v0, v1, v2 = p0[s], p0[s] + e1[s], p0[s] + e2[s]
-            b[s] = square_to_spherical_triangle(u[s], p[s], v0, v1, v2, omega[s])
-        q = p0 + b[:, 0:1] * e1 + b[:, 1:2] * e2
-        d = q - p
-        dist2 = dot(d, d)
-        dist = np.sqrt(dist2)
-        ok = dist > 0
-        wi = d / np.where(ok, dist, 1.0)[:, None]
-        cos_l = -dot(wi, ng)
-        facing = np.where(two_sided, np.abs(cos_l), cos_l)
-        # A light seen edge-on has pdf -> inf and contribution -> 0: reject rather than divide by 0.
-        ok &= facing > 0
-        pdf = pmf * dist2 / np.where(ok, facing * area, 1.0)
-        if self.solid_angle:
-            pdf = np.where(spherical, pmf / np.where(spherical, omega, 1.0), pdf)
-        out.wi[sel], out.dist[sel], out.pdf[sel] = wi, dist, pdf
-        out.radiance[sel] = radiance
-        out.valid[sel] = ok & np.isfinite(pdf) & (pdf > 0)
-        out.target_offset[sel] = offset / np.maximum(np.abs(cos_l), 1e-2)
-
-    def _sample_points(self, out, sel, p, idx, pmf, u):
-        pts = self.points
-        d = pts.position[idx] - p
-        dist2 = dot(d, d)
-        dist = np.sqrt(dist2)
-        ok = dist2 > 0
-        wi = d / np.where(ok, dist, 1.0)[:, None]
-        atten = self._spot_attenuation(idx, -wi)
-        out.wi[sel], out.dist[sel], out.pdf[sel] = wi, dist, pmf
-        # Inverse-square law of a point source of intensity I: E = I cos / d^2.
-        out.radiance[sel] = pts.intensity[idx] * (atten / np.where(ok, dist2, 1.0))[:, None]
-        out.is_delta[sel] = True
-        out.valid[sel] = ok & (atten > 0)
-
-    def _spot_attenuation(self, idx, w_from_light):
-        """Cycles' spot cone: smoothstep over [cos_half, cos_half + smooth] (light/spot.h)."""
-        pts = self.points
-        cos_half, smooth = pts.cos_half_angle[idx], pts.spot_smooth[idx]
-        cos_a = dot(w_from_light, pts.spot_direction[idx])
-        x = np.clip((cos_a - cos_half) / np.where(smooth > 0, smooth, 1.0), 0.0, 1.0)
-        edge = np.where(smooth > 0, x * x * (3.0 - 2.0 * x), 1.0)
-        return np.where(cos_half <= -1.0, 1.0, np.where(cos_a > cos_half, edge, 0.0))
-
-    def _sample_suns(self, out, sel, p, idx, pmf, u):
-        axis = self.suns.direction[idx]
-        cos_max = self.sun_cos_max[idx]
-        soft = self.suns.half_angle[idx] > 0
-        local = square_to_uniform_cone(u, cos_max)
-        s, t = coordinate_frame(axis)
-        wi = np.where(
-            soft[:, None], local[:, 0:1] * s + local[:, 1:2] * t + local[:, 2:3] * axis, axis
-        )
-        cone_pdf = 1.0 / np.where(soft, 2.0 * np.pi * (1.0 - cos_max), 1.0)
-        out.wi[sel], out.pdf[sel] = wi, pmf * cone_pdf
-        out.radiance[sel] = np.where(
-            soft[:, None], self.sun_radiance[idx], self.suns.irradiance[idx]
-        )
-        out.is_delta[sel] = ~soft
-        out.valid[sel] = np.isfinite(cone_pdf)
-
-    def _sample_world(self, out, sel, p, idx, pmf, u):
-        out.wi[sel] = square_to_uniform_sphere(u)
-        out.pdf[sel] = pmf * INV_4PI
-        out.radiance[sel] = self.world
-        out.valid[sel] = True
-
-    # ---- pdf lookups for BSDF-sampled rays ---------------------------------------------------
-    def _spherical(self, p, p0, e1, e2, ng, edge2):
-        """Where to sample a triangle by solid angle from p, and its solid angle there (1 where
-        not). As Cycles does (kernel/light/triangle.h, triangle_light_sample), only where the
-        triangle is large for its distance (longest edge > distance to its plane): farther away,
-        1/d^2 hardly varies over it and area sampling is as good at a third of the cost."""
-        n = p.shape[0]
-        omega = np.ones(n)
-        if not self.solid_angle:
-            return omega, np.zeros(n, bool)
-        plane = dot(p - p0, ng)
-        near = np.flatnonzero(edge2 > SPHERICAL_NEARNESS * plane * plane)
-        if near.size:
-            omega[near] = spherical_triangle_area(
-                p[near], p0[near], p0[near] + e1[near], p0[near] + e2[near]
-            )
-        spherical = np.zeros(n, bool)
-        spherical[near] = (omega[near] > MIN_SPHERICAL_AREA) & (omega[near] < MAX_SPHERICAL_AREA)
-        return omega, spherical
-
-    def triangle_pdf(
-        self, entry: np.ndarray, dist: np.ndarray, cos_l: np.ndarray, p_from: np.ndarray | None
-    ) -> np.ndarray:
-        """Solid-angle NEE pdf of reaching emitter `entry` from `p_from` at distance `dist` with
-        cosine `cos_l` at the light. The solid-angle branch repeats the sampler's own decision
-        from the same inputs, so both sides of MIS see the same number."""
-        if self.empty:
-            return np.zeros(entry.shape[0])
-        t = self.tri
-        denom = np.abs(cos_l) * t.area[entry]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            pdf = self.pmf_tri[entry] * dist * dist / denom
-        pdf = np.where(denom > 0, pdf, np.inf)
-        if self.solid_angle:
-            g = self._tri_packed[entry]
-            omega, spherical = self._spherical(
-                p_from, g[:, 0:3], g[:, 3:6], g[:, 6:9], g[:, 9:12], g[:, 18]
-            )
-            pdf = np.where(spherical, self.pmf_tri[entry] / np.where(spherical, omega, 1.0), pdf)
-        return pdf
-
-    def sun_pdf(self, s: int, w: np.ndarray) -> np.ndarray:
-        """(N,) NEE pdf of direction w for soft sun s (0 outside its cone)."""
-        axis = self.suns.direction[s]
-        cos_max = self.sun_cos_max[s]
-        inside = w @ axis >= cos_max
-        return np.where(inside, self.pmf_sun[s] / (2.0 * np.pi * (1.0 - cos_max)), 0.0)
-
-    def shadow_tmax(self, ls: LightSample, origin_offset: np.ndarray) -> np.ndarray:
-        """Shadow-ray lengths that stop short of the light's own surface."""
-        return ls.dist * (1.0 - SHADOW_SHORTEN) - ls.target_offset - origin_offset

@@ -12,12 +12,13 @@ import numpy as np
 
 
 def mis_weight(pdf_a: np.ndarray, pdf_b: np.ndarray, beta: float) -> np.ndarray:
-    """Weight of the technique with density pdf_a against one with pdf_b, elementwise."""
-    a = np.asarray(pdf_a, np.float64)
-    b = np.asarray(pdf_b, np.float64)
+    """Weight of the technique with density pdf_a against one with pdf_b, elementwise, in the
+    inputs' precision (float32 in the integrator)."""
+    a, b = np.asarray(pdf_a), np.asarray(pdf_b)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ratio = b / a
-        w = 1.0 / (1.0 + ratio**beta)
+        power = ratio * ratio if beta == 2 else ratio**beta
+        w = 1 / (1 + power)
     # inf/inf: both techniques are equally certain; a <= 0: technique a cannot produce the sample.
     w = np.where(np.isnan(ratio), 0.5, w)
-    return np.where(a > 0, w, 0.0)
+    return np.where(a > 0, w, 0).astype(w.dtype)

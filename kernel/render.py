@@ -28,7 +28,8 @@ import numpy as np
 
 from .adaptive import DecisionCancelled, Moments, allocation_from_pilot, samples_to_add
 from .film import Film
-from .integrator import PreparedScene, trace_batch
+from .integrator import trace_batch
+from .prepare import PreparedScene
 from .scene import Scene
 from .settings import RenderSettings
 

@@ -1,196 +1,166 @@
 """Sample warps and their densities, in pairs `square_to_X(u)` / `square_to_X_pdf(...)`.
 
-Sources: PBRT 4th ed. section A.5 (cosine-weighted hemisphere via the concentric disk, uniform
-sphere and cone), PBRT 3rd ed. section 13.6.5 (uniform triangle barycentrics), Duff et al. 2017
-"Building an Orthonormal Basis, Revisited" (frames). Directions are unit (N, 3) float64; solid
-angle densities are per steradian, area densities per square metre.
+Sources: PBRT 4th ed. section A.5 (concentric disk, cosine-weighted hemisphere, uniform sphere and
+cone), PBRT 3rd ed. section 13.6.5 (uniform triangle barycentrics), Arvo 1995 and PBRT 4th ed.
+section 6.5.4 (spherical triangles). Layout as vec.py: uniforms are (2, N), directions (3, N)
+unit vectors; solid-angle densities are per steradian, area densities per unit area. The warps
+keep the dtype of their input (float32 in the integrator); spherical triangles are computed in
+float32 too, above a minimum solid angle (lights.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .vec import dot
+
 INV_PI = 1.0 / np.pi
+INV_2PI = 0.5 / np.pi
 INV_4PI = 0.25 / np.pi
 
 
-def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products of (N, k) arrays; einsum is ~4x faster than (a * b).sum(axis=1)."""
-    return np.einsum("ij,ij->i", a, b)
-
-
-def max3(a: np.ndarray) -> np.ndarray:
-    """Row-wise maximum of an (N, 3) array (a.max(axis=1) is several times slower)."""
-    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
-
-
 def square_to_concentric_disk(u: np.ndarray) -> np.ndarray:
-    """(N, 2) uniforms -> (N, 2) points uniform on the unit disk (Shirley-Chiu, PBRT A.5.1)."""
-    a = 2.0 * u - 1.0
-    ax, ay = a[:, 0], a[:, 1]
+    """(2, N) uniforms -> (2, N) points uniform on the unit disk (Shirley-Chiu, PBRT A.5.1)."""
+    a = 2 * u - 1
+    ax, ay = a[0], a[1]
     use_x = np.abs(ax) > np.abs(ay)
-    # Guard the origin: both zero would divide by zero; r = 0 there anyway.
-    safe_x = np.where(ax == 0, 1.0, ax)
-    safe_y = np.where(ay == 0, 1.0, ay)
+    # Both zero would divide by zero; r = 0 there anyway.
     r = np.where(use_x, ax, ay)
-    theta = np.where(use_x, (np.pi / 4) * (ay / safe_x), np.pi / 2 - (np.pi / 4) * (ax / safe_y))
-    return np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+    ratio = np.where(use_x, ay, ax) / np.where(r == 0, 1, r)
+    theta = np.where(use_x, ratio * (np.pi / 4), np.pi / 2 - ratio * (np.pi / 4)).astype(u.dtype)
+    return np.stack([r * np.cos(theta), r * np.sin(theta)])
 
 
 def square_to_cosine_hemisphere(u: np.ndarray) -> np.ndarray:
-    """(N, 2) uniforms -> (N, 3) local directions, z up, density cos(theta) / pi (Malley)."""
+    """(2, N) uniforms -> (3, N) local directions, z up, density cos(theta) / pi (Malley)."""
     d = square_to_concentric_disk(u)
-    z = np.sqrt(np.maximum(0.0, 1.0 - dot(d, d)))
-    return np.column_stack([d, z])
+    z = np.sqrt(np.maximum(0, 1 - d[0] * d[0] - d[1] * d[1]))
+    return np.stack([d[0], d[1], z])
 
 
 def square_to_cosine_hemisphere_pdf(w: np.ndarray) -> np.ndarray:
-    return np.maximum(w[:, 2], 0.0) * INV_PI
+    return np.maximum(w[2], 0) * INV_PI
 
 
 def square_to_uniform_sphere(u: np.ndarray) -> np.ndarray:
-    z = 1.0 - 2.0 * u[:, 0]
-    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
-    phi = 2.0 * np.pi * u[:, 1]
-    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+    z = 1 - 2 * u[0]
+    r = np.sqrt(np.maximum(0, 1 - z * z))
+    phi = (2 * np.pi) * u[1]
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
 def square_to_uniform_sphere_pdf(w: np.ndarray) -> np.ndarray:
-    return np.full(w.shape[0], INV_4PI)
+    return np.full(w.shape[1], INV_4PI, w.dtype)
 
 
-def square_to_uniform_cone(u: np.ndarray, cos_max: np.ndarray) -> np.ndarray:
-    """Directions uniform in the cone of half-angle acos(cos_max) around +z (PBRT A.5.4).
-
-    Written with 1 - cos so narrow cones (cos_max -> 1) keep their precision.
-    """
-    one_minus = (1.0 - cos_max) * u[:, 0]
-    z = 1.0 - one_minus
-    r = np.sqrt(np.maximum(0.0, one_minus * (2.0 - one_minus)))
-    phi = 2.0 * np.pi * u[:, 1]
-    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+def square_to_uniform_cone(u: np.ndarray, one_minus_cos_max: np.ndarray) -> np.ndarray:
+    """Directions uniform in the cone of half-angle acos(1 - one_minus_cos_max) around +z
+    (PBRT A.5.4). Taking 1 - cos keeps narrow cones (a sun of 1e-4 rad) precise."""
+    one_minus = one_minus_cos_max * u[0]
+    z = 1 - one_minus
+    r = np.sqrt(np.maximum(0, one_minus * (2 - one_minus)))
+    phi = (2 * np.pi) * u[1]
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
-def square_to_uniform_cone_pdf(w: np.ndarray, cos_max: np.ndarray) -> np.ndarray:
-    inside = w[:, 2] >= cos_max
-    return np.where(inside, 1.0 / (2.0 * np.pi * (1.0 - cos_max)), 0.0)
+def square_to_uniform_cone_pdf(w: np.ndarray, one_minus_cos_max: np.ndarray) -> np.ndarray:
+    inside = w[2] >= 1 - one_minus_cos_max
+    return np.where(inside, INV_2PI / one_minus_cos_max, 0)
+
+
+def one_minus_cos_from_sin2(sin2: np.ndarray) -> np.ndarray:
+    """1 - cos(theta) from sin^2(theta), precise for small angles (second-order Taylor below
+    4e-4, as Cycles' sin_sqr_to_one_minus_cos): the cone of a small far sphere light."""
+    return np.where(sin2 > 4e-4, 1 - np.sqrt(np.maximum(0, 1 - sin2)), 0.5 * sin2)
 
 
 def square_to_triangle(u: np.ndarray) -> np.ndarray:
-    """(N, 2) uniforms -> (N, 2) barycentrics (b1, b2), uniform in area (PBRT 3e 13.6.5)."""
-    s = np.sqrt(u[:, 0])
-    return np.column_stack([u[:, 1] * s, 1.0 - s])
+    """(2, N) uniforms -> (2, N) barycentrics (b1, b2), uniform in area (PBRT 3e 13.6.5)."""
+    s = np.sqrt(u[0])
+    return np.stack([u[1] * s, 1 - s])
 
 
-def coordinate_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit tangents (s, t) with (s, t, n) right-handed orthonormal (Duff et al. 2017)."""
-    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    s = np.column_stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]])
-    t = np.column_stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]])
-    return s, t
+# ---- spherical triangles ---------------------------------------------------------------------
 
 
-def to_world(local: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Rotate (N, 3) local directions (z along n) into world space."""
-    s, t = coordinate_frame(n)
-    return local[:, 0:1] * s + local[:, 1:2] * t + local[:, 2:3] * n
+def _cross(a, b):
+    return np.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
-# ---- spherical triangles, on component arrays ------------------------------------------------
-# These warps chain dozens of vector operations; on (N, 3) rows every one strides through memory
-# (np.cross alone costs 13x a multiply), so they work on (x, y, z) tuples of contiguous 1-D arrays.
+def _unit(a):
+    return a * (1 / np.sqrt(np.maximum(dot(a, a), np.finfo(a.dtype).tiny)))
 
 
-def _cols(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    c = np.ascontiguousarray(v.T)
-    return c[0], c[1], c[2]
-
-
-def _vsub(a, b):
-    return a[0] - b[0], a[1] - b[1], a[2] - b[2]
-
-
-def _vdot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _vcross(a, b):
-    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
-
-
-def _vscale(a, s):
-    return a[0] * s, a[1] * s, a[2] * s
-
-
-def _vadd_scaled(a, sa, b, sb):
-    return a[0] * sa + b[0] * sb, a[1] * sa + b[1] * sb, a[2] * sa + b[2] * sb
-
-
-def _vnormalize(a):
-    length = np.sqrt(_vdot(a, a))
-    return _vscale(a, 1.0 / np.where(length > 0, length, 1.0))
-
-
-def _unit_corners(p, v0, v1, v2):
-    pc = _cols(p)
-    return (_vnormalize(_vsub(_cols(v), pc)) for v in (v0, v1, v2))
+def spherical_triangle(p: np.ndarray, v0: np.ndarray, v1: np.ndarray, v2: np.ndarray):
+    """(a, b, c, omega): unit directions from (3, N) points p to the corners of triangles
+    (v0, v1, v2), and the (N,) solid angle they subtend (Van Oosterom & Strackee 1983:
+    tan(omega / 2) = |a . (b x c)| / (1 + a.b + b.c + c.a); atan2 keeps it exact up to a
+    hemisphere and beyond). In the inputs' precision (float32: PBRT 4th ed. samples spherical
+    triangles in float too, above a minimum solid angle)."""
+    a, b, c = _unit(v0 - p), _unit(v1 - p), _unit(v2 - p)
+    det = np.abs(dot(a, _cross(b, c)))
+    omega = 2 * np.arctan2(det, 1 + dot(a, b) + dot(b, c) + dot(c, a))
+    return a, b, c, omega
 
 
 def spherical_triangle_area(p: np.ndarray, v0: np.ndarray, v1: np.ndarray, v2: np.ndarray):
-    """(N,) solid angle subtended at p by triangles (v0, v1, v2), all (N, 3).
-
-    Van Oosterom & Strackee 1983: tan(omega / 2) = |a . (b x c)| / (1 + a.b + b.c + c.a)
-    for unit a, b, c; atan2 keeps it exact up to a hemisphere and beyond.
-    """
-    a, b, c = _unit_corners(p, v0, v1, v2)
-    det = np.abs(_vdot(a, _vcross(b, c)))
-    denom = 1.0 + _vdot(a, b) + _vdot(b, c) + _vdot(c, a)
-    return 2.0 * np.arctan2(det, denom)
+    """(N,) solid angle subtended at (3, N) points p by triangles (v0, v1, v2)."""
+    return spherical_triangle(p, v0, v1, v2)[3]
 
 
-def square_to_spherical_triangle(u: np.ndarray, p, v0, v1, v2, omega: np.ndarray) -> np.ndarray:
-    """Directions uniform in the solid angle of each triangle seen from p (Arvo 1995, "Stratified
-    sampling of spherical triangles"; PBRT 4th ed. section 6.5.4, SampleSphericalTriangle).
+def square_to_spherical_triangle(u: np.ndarray, a, b, c, omega: np.ndarray) -> np.ndarray:
+    """(3, N) directions uniform in the solid angle of spherical triangles (a, b, c) (unit
+    corners and solid angle from `spherical_triangle`; the density is 1 / omega). Arvo 1995,
+    "Stratified sampling of spherical triangles", as PBRT 4th ed. section 6.5.4
+    (SampleSphericalTriangle); omega, given, saves the interior angles beta and gamma: only
+    alpha's cosine and sine are needed (the angles sum to pi + omega, Girard).
 
-    omega: (N,) the triangles' solid angles, spherical_triangle_area(p, v0, v1, v2), which is
-    also the sampled density's inverse (the caller has it already; passing it saves the three
-    interior angles' arccos: only alpha's cosine and sine are needed).
-    Returns (N, 2) barycentrics (b1, b2) of the point the direction hits.
-    """
-    a, b, c = _unit_corners(p, v0, v1, v2)
-    n_ab, n_ca = _vnormalize(_vcross(a, b)), _vnormalize(_vcross(c, a))
-    # Interior angle at a; the angles sum to pi + omega (Girard), so beta and gamma are not needed.
-    cos_a = np.clip(-_vdot(n_ab, n_ca), -1.0, 1.0)
-    sin_a = np.sqrt(np.maximum(0.0, 1.0 - cos_a * cos_a))
-    # Area of the sub-triangle to sample (pi + u0 * area), then the point c' on edge a-c.
-    ap_pi = np.pi + u[:, 0] * omega
-    sin_ap, cos_ap = np.sin(ap_pi), np.cos(ap_pi)
+    Computed in float64 and returned in a's precision: in float32 the arc from a to c' of a
+    triangle of 4e-4 sr (cos b' = 0.99985) lost 3e-4 of its length in sin b', enough for a
+    chi^2 test at 1e6 samples to fail; the corners' own float32 rounding moves the triangle by
+    only ~1e-7 of its direction."""
+    dtype = a.dtype
+    u, a, b, c, omega = (np.asarray(x, np.float64) for x in (u, a, b, c, omega))
+    n_ab, n_ca = _unit(_cross(a, b)), _unit(_cross(c, a))
+    cos_a = np.clip(-dot(n_ab, n_ca), -1, 1)
+    sin_a = np.sqrt(np.maximum(0, 1 - cos_a * cos_a))
+    # Area of the sub-triangle to sample, A' = u0 omega, then the point c' on edge a-c. Arvo
+    # writes the angle sum pi + A': its sine and cosine are -sin A' and -cos A', and adding pi
+    # first would round A' to float32's spacing at pi (2.4e-7, a visible fraction of a small
+    # triangle's omega).
+    sub_area = u[0] * omega
+    sin_ap, cos_ap = -np.sin(sub_area), -np.cos(sub_area)
     sin_phi = sin_ap * cos_a - cos_ap * sin_a
     cos_phi = cos_ap * cos_a + sin_ap * sin_a
     k1 = cos_phi + cos_a
-    k2 = sin_phi - sin_a * _vdot(a, b)
+    k2 = sin_phi - sin_a * dot(a, b)
     num = k2 + (k2 * cos_phi - k1 * sin_phi) * cos_a
     den = (k2 * sin_phi + k1 * cos_phi) * sin_a
-    cos_bp = np.clip(num / np.where(den != 0, den, 1.0), -1.0, 1.0)
-    sin_bp = np.sqrt(np.maximum(0.0, 1.0 - cos_bp * cos_bp))
-    c_perp = _vnormalize(_vadd_scaled(c, 1.0, a, -_vdot(c, a)))
-    cp = _vadd_scaled(a, cos_bp, c_perp, sin_bp)
-    # Then a direction between b and c' with the right density in cos(theta).
-    cos_t = 1.0 - u[:, 1] * (1.0 - _vdot(cp, b))
-    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t * cos_t))
-    w = _vadd_scaled(b, cos_t, _vnormalize(_vadd_scaled(cp, 1.0, b, -_vdot(cp, b))), sin_t)
-    # Barycentrics of the hit point (Moller-Trumbore), clamped into the triangle.
-    o = _cols(v0)
-    e1, e2 = _vsub(_cols(v1), o), _vsub(_cols(v2), o)
-    s1 = _vcross(w, e2)
-    div = _vdot(s1, e1)
-    inv = 1.0 / np.where(div != 0, div, 1.0)
-    s = _vsub(_cols(p), o)
-    b1 = np.clip(_vdot(s, s1) * inv, 0.0, 1.0)
-    b2 = np.clip(_vdot(w, _vcross(s, e1)) * inv, 0.0, 1.0)
+    cos_bp = np.clip(num / np.where(den != 0, den, 1), -1, 1)
+    sin_bp = np.sqrt(np.maximum(0, 1 - cos_bp * cos_bp))
+    cp = cos_bp * a + sin_bp * _unit(c - dot(c, a) * a)
+    # Then a direction between b and c' with the right density in cos(theta); 1 - cos from the
+    # chord, |c' - b|^2 / 2, keeps its precision when the arc is short.
+    chord = cp - b
+    one_minus_t = u[1] * (0.5 * dot(chord, chord))
+    cos_t = 1 - one_minus_t
+    sin_t = np.sqrt(np.maximum(0, one_minus_t * (2 - one_minus_t)))
+    return (cos_t * b + sin_t * _unit(cp - dot(cp, b) * b)).astype(dtype)
+
+
+def ray_triangle_barycentrics(o, w, v0, e1, e2) -> np.ndarray:
+    """(2, N) barycentrics (b1, b2) where rays o + t w meet the planes of triangles
+    (v0, v0 + e1, v0 + e2) (Moller-Trumbore), clamped into the triangle; the centroid for rays
+    parallel to it."""
+    s1 = _cross(w, e2)
+    div = dot(s1, e1)
+    inv = 1 / np.where(div != 0, div, 1)
+    s = o - v0
+    b1 = np.clip(dot(s, s1) * inv, 0, 1)
+    b2 = np.clip(dot(w, _cross(s, e1)) * inv, 0, 1)
     total = b1 + b2
-    scale = np.where(total > 1.0, 1.0 / np.where(total > 0, total, 1.0), 1.0)
-    bary = np.column_stack([b1 * scale, b2 * scale])
-    return np.where((div != 0)[:, None], bary, 1.0 / 3.0)
+    scale = np.where(total > 1, 1 / np.where(total > 0, total, 1), 1)
+    bary = np.stack([b1 * scale, b2 * scale])
+    return np.where(div != 0, bary, np.asarray(1 / 3, bary.dtype))

@@ -277,12 +277,19 @@ class AreaLights:
 
 @dataclass(frozen=True)
 class PointLights:
-    """Delta point and spot lights.
+    """Point and spot lights: delta lights of radius 0, or spheres / disks of radius r.
 
-    position: (P, 3) float64; intensity: (P, 3) float64 W/sr.
+    position: (P, 3) float64; intensity: (P, 3) float64 W/sr (Blender: power / (4 pi)).
     spot_direction: (P, 3) unit axis of the cone (ignored where cos_half_angle <= -1).
     cos_half_angle: (P,) cosine of the half cone angle, -1 for a point light.
     spot_smooth: (P,) width of the smoothstep edge in cosine units (Cycles: (1 - cos_half) * blend).
+    radius: (P,) metres, 0 for a delta light. A light of radius r has radiance I / (pi r^2), the
+        same far-field intensity I (Cycles' point light: P / (4 pi^2 r^2)).
+    soft_falloff: (P,) bool: as Blender's Soft Falloff (its default), the light is a disk of
+        radius r facing each shading point (irradiance I / (d^2 + r^2) on its axis) rather than
+        a sphere (I / d^2 at any d > r).
+    camera_visible: (P,) bool, whether camera rays see a light of radius > 0 (Blender's
+        `visible_camera`, off by default for lights); None = all visible.
     """
 
     position: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -290,25 +297,34 @@ class PointLights:
     spot_direction: np.ndarray | None = None
     cos_half_angle: np.ndarray | None = None
     spot_smooth: np.ndarray | None = None
+    radius: np.ndarray | None = None
+    soft_falloff: np.ndarray | None = None
+    camera_visible: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         pos = _array("point_lights.position", self.position, np.float64, (None, 3))
         p = pos.shape[0]
         inten = _array("point_lights.intensity", self.intensity, np.float64, (p, 3))
-        axis = (
-            self.spot_direction
-            if self.spot_direction is not None
-            else np.tile([0.0, 0, -1], (p, 1))
+
+        def optional(name, value, default, dtype, shape):
+            return _array(f"point_lights.{name}", default if value is None else value, dtype, shape)
+
+        axis = optional(
+            "spot_direction", self.spot_direction, np.tile([0.0, 0, -1], (p, 1)), np.float64, (p, 3)
         )
-        cos_half = self.cos_half_angle if self.cos_half_angle is not None else np.full(p, -1.0)
-        smooth = self.spot_smooth if self.spot_smooth is not None else np.zeros(p)
-        axis = _array("point_lights.spot_direction", axis, np.float64, (p, 3))
-        cos_half = _array("point_lights.cos_half_angle", cos_half, np.float64, (p,))
-        smooth = _array("point_lights.spot_smooth", smooth, np.float64, (p,))
+        cos_half = optional(
+            "cos_half_angle", self.cos_half_angle, np.full(p, -1.0), np.float64, (p,)
+        )
+        smooth = optional("spot_smooth", self.spot_smooth, np.zeros(p), np.float64, (p,))
+        radius = optional("radius", self.radius, np.zeros(p), np.float64, (p,))
+        soft = optional("soft_falloff", self.soft_falloff, np.zeros(p, bool), bool, (p,))
+        vis = optional("camera_visible", self.camera_visible, np.ones(p, bool), bool, (p,))
         _require_position("point_lights.position", pos)
         _require_radiance("point_lights.intensity", inten)
         _require_finite("point_lights.spot_direction", axis)
         _require_finite("point_lights.cos_half_angle", cos_half)
+        _require_position("point_lights.radius", radius)
+        _require_nonnegative("point_lights.radius", radius)
         is_spot = cos_half > -1.0
         axis_len = np.linalg.norm(axis, axis=1)
         if (is_spot & ~(axis_len > 1e-12)).any():
@@ -321,6 +337,9 @@ class PointLights:
             ("spot_direction", axis),
             ("cos_half_angle", cos_half),
             ("spot_smooth", smooth),
+            ("radius", radius),
+            ("soft_falloff", soft),
+            ("camera_visible", vis),
         ):
             object.__setattr__(self, key, val)
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 Strategy = Literal["mis", "nee", "bsdf"]
+Pattern = Literal["sobol", "independent"]
+RouletteRule = Literal["pbrt", "cycles"]
 Heuristic = Literal["power", "balance"]
 LightSampling = Literal["solid_angle", "area"]
 
@@ -20,11 +22,14 @@ class RenderSettings:
     """samples: samples per pixel (the upper limit when a time limit or noise target is set).
     strategy: "mis" combines light sampling (NEE) and BSDF sampling (Veach 1997, ch. 9);
         "nee" and "bsdf" use one technique alone (for measurement; both unbiased).
-    heuristic / beta: MIS weights, power heuristic with exponent beta (beta = 1 is balance).
+    heuristic / mis_power: MIS weights, the power heuristic with this exponent (Veach's beta;
+        1 is the balance heuristic).
     light_sampling: how NEE picks a point on an emitting triangle: "solid_angle" samples the
         triangle's solid angle uniformly where it is large (Arvo 1995), which removes the
         1/d^2 noise near big lights; "area" samples its area uniformly, as the seed renderer did.
-    russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased).
+    sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
+    russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
+        surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
     batch_size: paths traced together; bounds memory (about 1 kB per path).
     threads: worker threads; each traces whole batches (numpy and embree release the GIL).
     time_limit: seconds; no new batch starts after it (0 = none). The film keeps what is done.
@@ -39,11 +44,13 @@ class RenderSettings:
     max_bounces: int = 8
     strategy: Strategy = "mis"
     heuristic: Heuristic = "power"
-    beta: float = 2.0
+    mis_power: float = 2.0
     light_sampling: LightSampling = "solid_angle"
     seed: int = 0
+    sampler: Pattern = "sobol"
     russian_roulette: bool = True
     rr_min_depth: int = 3
+    rr_rule: RouletteRule = "pbrt"
     batch_size: int = 1 << 16
     threads: int = 2
     time_limit: float = 0.0
@@ -63,8 +70,12 @@ class RenderSettings:
             raise ValueError(
                 f"light_sampling must be 'solid_angle' or 'area', not {self.light_sampling!r}"
             )
-        if not (0.0 < self.beta <= 16.0):
-            raise ValueError("beta must be in (0, 16]")
+        if not (0.0 < self.mis_power <= 16.0):
+            raise ValueError("mis_power must be in (0, 16]")
+        if self.sampler not in ("sobol", "independent"):
+            raise ValueError(f"sampler must be 'sobol' or 'independent', not {self.sampler!r}")
+        if self.rr_rule not in ("pbrt", "cycles"):
+            raise ValueError(f"rr_rule must be 'pbrt' or 'cycles', not {self.rr_rule!r}")
         if self.batch_size < 1 or self.threads < 1:
             raise ValueError("batch_size and threads must be >= 1")
         if self.time_limit < 0:
@@ -77,4 +88,4 @@ class RenderSettings:
     @property
     def mis_exponent(self) -> float:
         """The exponent of the power heuristic; the balance heuristic is the power 1."""
-        return 1.0 if self.heuristic == "balance" else float(self.beta)
+        return 1.0 if self.heuristic == "balance" else float(self.mis_power)

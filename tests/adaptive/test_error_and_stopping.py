@@ -1,7 +1,13 @@
 """Error estimates and stopping rules (issue 4, acceptance 1-3).
 
-Oracle: a high-sample reference of the same scene; the "true" relative RMSE is
+Oracle: a high-sample reference of the same scene, rendered with independent samples so that
+its per-pixel variance estimate is unbiased; the "true" relative RMSE is
 sqrt(mean(((x - r)^2 - var_r) / (r^2 + 1e-2))), the reference's own variance subtracted.
+
+The estimate (Film.relative_rmse_estimate) assumes independent samples: s^2 / n per pixel. With
+them it is calibrated. With the default Owen-scrambled Sobol pattern a pixel's mean converges
+faster than s^2 / n says, so the estimate is an upper bound: a noise target is met with room to
+spare (measured at 4-64 spp on the three scenes below: the estimate 1.0-2.0x the true error).
 """
 
 from __future__ import annotations
@@ -34,21 +40,25 @@ CALIBRATED = ("cornell_large", "cornell_small", "furnace")
 @pytest.fixture(scope="module")
 def references():
     return {
-        name: render(make(), RenderSettings(samples=2048, seed=12345))
+        name: render(make(), RenderSettings(samples=2048, seed=12345, sampler="independent"))
         for name, make in SCENES.items()
     }
 
 
+@pytest.mark.parametrize("sampler", ["independent", "sobol"])
 @pytest.mark.parametrize("name", CALIBRATED)
-def test_relative_rmse_estimate_is_calibrated(name, references) -> None:
+def test_relative_rmse_estimate_is_calibrated(name, sampler, references) -> None:
+    """Independent samples: within 20% of the true error. Sobol: never below it (beyond noise),
+    and at most 2.5x it."""
     ref = references[name]
     r, rv = ref.mean(), ref.variance()
     for spp in (4, 16, 64):
-        film = render(SCENES[name](), RenderSettings(samples=spp, seed=spp))
+        film = render(SCENES[name](), RenderSettings(samples=spp, seed=spp, sampler=sampler))
         truth = true_rel_rmse(film.mean(), r, rv)
         est = film.stats["rel_rmse_estimate"]
         assert est == pytest.approx(film.relative_rmse_estimate())
-        assert 0.8 * truth <= est <= 1.2 * truth, (
+        low, high = (0.8, 1.2) if sampler == "independent" else (0.9, 2.5)
+        assert low * truth <= est <= high * truth, (
             f"{name} {spp} spp: est {est:.4f}, true {truth:.4f}"
         )
         se = film.standard_error()
@@ -58,14 +68,17 @@ def test_relative_rmse_estimate_is_calibrated(name, references) -> None:
         assert math.sqrt(terms.mean()) == pytest.approx(est, rel=1e-9)
 
 
+@pytest.mark.parametrize("sampler", ["independent", "sobol"])
 @pytest.mark.parametrize("name", ["cornell_large", "cornell_small", "sunlit_shelter"])
-def test_noise_target_is_met_without_bias(name, references) -> None:
+def test_noise_target_is_met_without_bias(name, sampler, references) -> None:
     ref = references[name]
     r, rv = ref.mean(), ref.variance()
     target = 0.1
-    film = render(SCENES[name](), RenderSettings(samples=4096, noise_target=target, seed=3))
+    settings = RenderSettings(samples=4096, noise_target=target, seed=3, sampler=sampler)
+    film = render(SCENES[name](), settings)
     truth = true_rel_rmse(film.mean(), r, rv)
-    assert 0.75 * target <= truth <= 1.25 * target, f"true relRMSE {truth:.4f}, target {target}"
+    low = 0.75 if sampler == "independent" else 0.3  # Sobol: the estimate is an upper bound
+    assert low * target <= truth <= 1.25 * target, f"true relRMSE {truth:.4f}, target {target}"
     assert film.stats["noise_target_met"] and film.stats["rel_rmse_estimate"] <= target
     assert film.sample_counts().min() >= 16  # the pilot
     # Unbiased: the adaptive image agrees with the reference per pixel (Sidak over pixels).

@@ -4,13 +4,17 @@ not (issue 4: "a pixel's mean never depends on the noise of its own samples").
 Oracle: the Renderer runs its real adaptive loop on a synthetic integrand with a known mean and
 variance per pixel: a sample is H with probability q_i, else 0 (the shape of rare bright paths),
 q_i = 0.1 in the left half of the image and 0.5 in the right (so the allocation is not uniform),
-drawn from the kernel's counter RNG keyed on (pixel, sample). With the true variances, the
-error of the image mean, sum_i (m_i - mu_i) / P, is N(0, sum_i sigma_i^2 / n_i / P^2) when the
-counts are independent of each pixel's own samples (z-test, TESTING.md section 3).
+drawn from the kernel's sampler keyed on (pixel, sample). With the true variances, the error of
+the image mean, sum_i (m_i - mu_i) / P, is N(0, sum_i sigma_i^2 / n_i / P^2) when the counts are
+independent of each pixel's own samples and the samples are independent (z-test). With the Sobol
+pattern a pixel's samples are stratified, so that sigma is an upper bound: the image mean is
+unbiased too (any count of an Owen-scrambled sequence is, each point being uniform, and a
+pixel's count never depends on its own scramble) and the z-test is conservative.
 
 The test has power: the same loop deciding from each pixel's *own* pilot variance (a pixel whose
 pilot drew no bright sample looks noise-free, keeps its few samples, and stays dark) measured
-z = -7.8 .. -9.2 over 5 seeds, and is asserted to fail; Ember's rule gave |z| < 1 in 12 seeds.
+z = -7.8 .. -9.2 over 5 seeds with independent samples, and is asserted to fail; Ember's rule
+gave |z| < 1 in 12 seeds.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import importlib
 import numpy as np
 import pytest
 
-from ember.kernel import Renderer, RenderSettings, rng, scenes
+from ember.kernel import Renderer, RenderSettings, scenes
 from ember.kernel import adaptive as adaptive_module
 from ember.kernel.integrator import BatchResult
 
@@ -37,8 +41,9 @@ def hit_probability(pixel: np.ndarray) -> np.ndarray:
 
 
 def synthetic_batch(ps, pixel: np.ndarray, sample: np.ndarray) -> BatchResult:
-    keys = rng.path_keys(pixel, sample, ps.settings.seed)
-    value = np.where(rng.uniform(keys, 0) < hit_probability(pixel), BRIGHT, 0.0)
+    sampler = ps.sampler
+    u = sampler.draw(sampler.pixel_seeds(pixel), sampler.reversed_samples(sample), 0, 1)[0]
+    value = np.where(u < hit_probability(pixel), BRIGHT, 0.0)
     n = pixel.size
     return BatchResult(
         pixel=pixel,
@@ -53,9 +58,9 @@ def synthetic_batch(ps, pixel: np.ndarray, sample: np.ndarray) -> BatchResult:
     )
 
 
-def image_mean_z(seed: int, monkeypatch) -> tuple[float, dict]:
+def image_mean_z(seed: int, monkeypatch, sampler: str = "independent") -> tuple[float, dict]:
     monkeypatch.setattr(render_module, "trace_batch", synthetic_batch)
-    settings = RenderSettings(samples=4096, noise_target=0.2, seed=seed)
+    settings = RenderSettings(samples=4096, noise_target=0.2, seed=seed, sampler=sampler)
     renderer = Renderer(scenes.cornell_box("large", RES), settings)
     for _ in renderer.passes():
         pass
@@ -69,9 +74,10 @@ def image_mean_z(seed: int, monkeypatch) -> tuple[float, dict]:
     return float(error / sigma), film.stats | {"counts": n}
 
 
+@pytest.mark.parametrize("sampler", ["independent", "sobol"])
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_adaptive_image_mean_is_unbiased(seed, monkeypatch) -> None:
-    z, stats = image_mean_z(seed, monkeypatch)
+def test_adaptive_image_mean_is_unbiased(seed, sampler, monkeypatch) -> None:
+    z, stats = image_mean_z(seed, monkeypatch, sampler)
     counts = stats["counts"].reshape(RES, RES)
     left, right = np.median(counts[:, 2 : RES // 2 - 2]), np.median(counts[:, RES // 2 + 2 : -2])
     # Relative variance (1 - q) / q: 9 on the left, 1 on the right: the optimum is 3x.

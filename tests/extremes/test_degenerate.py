@@ -39,7 +39,7 @@ from ember.kernel import (
     render,
     scenes,
 )
-from ember.kernel.integrator import PreparedScene
+from ember.kernel.prepare import PreparedScene
 
 LE, RHO = 0.5, 0.8
 
@@ -78,8 +78,8 @@ def test_zero_area_triangles_leave_the_exact_furnace_exact() -> None:
     np.testing.assert_allclose(film.mean(), furnace_radiance(LE, RHO, 8), rtol=1e-12, atol=0)
     ps = PreparedScene(scene, RenderSettings())
     # The kernel gives them area 0, hence pmf 0: never NEE-sampled, no division by their area.
-    assert (ps.lights.tri.area[-3:] == 0).all() and (ps.lights.pmf_tri[-3:] == 0).all()
-    assert np.isfinite(ps.lights.pmf_tri).all()
+    assert (ps.lights.triangles.area[-3:] == 0).all() and (ps.lights.triangles.pmf[-3:] == 0).all()
+    assert np.isfinite(ps.lights.triangles.pmf).all()
     ps.close()
 
 

@@ -36,7 +36,7 @@ from oracles import disk_on_axis, irradiance_over_radiance, sphere_above_horizon
 
 from ember.kernel import RenderSettings, render, scenes
 from ember.kernel.alias import AliasTable
-from ember.kernel.integrator import PreparedScene
+from ember.kernel.prepare import PreparedScene
 
 COLOUR = np.array([1.0, 0.8, 0.6])
 VIEW = View(res_x=8, res_y=8)
@@ -190,7 +190,7 @@ def test_radiance_from_1e_minus_6_to_1e6_in_one_scene(strategy: str, sampling: s
     film = render(scene, settings(strategy, sampling, samples=spp, seed=4))
     expected = expected_cells(emitters, view)
     prepared = PreparedScene(scene, settings(strategy, sampling))
-    pmf = prepared.lights.pmf_tri
+    pmf = prepared.lights.triangles.pmf
     prepared.close()
     if strategy != "bsdf":
         assert np.isfinite(pmf).all() and (pmf > 0).all()  # no light's probability underflowed

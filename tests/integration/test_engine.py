@@ -96,7 +96,7 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
         max_bounces=3,
         strategy="nee",
         heuristic="balance",
-        beta=3.0,
+        mis_power=3.0,
         seed=7,
         russian_roulette=False,
         batch_size=4096,

@@ -117,23 +117,30 @@ def test_noise_pass_closed_form_at_coverage_edges(ember_engine, captured, transp
         np.testing.assert_allclose(captured["Combined"][..., :3], hit * a, rtol=1e-5, atol=1e-6)
 
 
-def test_noise_pass_predicts_the_spread_between_seeds(ember_engine, captured) -> None:
+@pytest.mark.parametrize("pattern", ["INDEPENDENT", "SOBOL"])
+def test_noise_pass_predicts_the_spread_between_seeds(ember_engine, captured, pattern) -> None:
     """Two seeds: per pixel d = sum_c [(x_a - x_b)^2 - (N_a^2 + N_b^2)] has mean 0 when N^2
     is an unbiased estimate of each mean's variance. Pixels are independent: z-test on mean d.
     A pass off by the factor sqrt(n) (sample deviation instead of standard error), or by a
-    factor 2 in variance, gives z in the tens."""
+    factor 2 in variance, gives z in the tens. That holds for independent samples; with Sobol
+    a pixel's mean converges faster than the sample variance says, and the pass is an upper
+    bound (measured: the spread is 0.2x the predicted variance here)."""
     size, spp = 32, 16
     runs = []
     for seed in (1, 2):
-        cornell_with_noise_pass(size, spp, seed)
+        scene = cornell_with_noise_pass(size, spp, seed)
+        scene.ember.sampling_pattern = pattern
         bpy.ops.render.render()
         runs.append((captured["Combined"][..., :3].astype(float), captured["Noise"]))
     (xa, na), (xb, nb) = runs
     d = ((xa - xb) ** 2 - (na.astype(float) ** 2 + nb**2)).sum(axis=2).ravel()
     z = d.mean() / (d.std(ddof=1) / np.sqrt(d.size))
     ratio = ((xa - xb) ** 2).sum() / (na.astype(float) ** 2 + nb**2).sum()
-    print(f"spread / predicted = {ratio:.3f}, z = {z:.2f}")
-    assert abs(z) < 4.5, (z, ratio)
+    print(f"{pattern}: spread / predicted = {ratio:.3f}, z = {z:.2f}")
+    if pattern == "INDEPENDENT":
+        assert abs(z) < 4.5, (z, ratio)
+    else:
+        assert z < 0 and ratio < 1, (z, ratio)
 
 
 # ---- compositor and EXR ------------------------------------------------------------------------

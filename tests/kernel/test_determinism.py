@@ -1,4 +1,4 @@
-"""An image depends on the seed only: not on batch size or thread count (issue 2, rng.py).
+"""An image depends on the seed only: not on batch size or thread count (issue 2, sampler.py).
 
 Random numbers are keyed on (pixel, sample, dimension, seed) and work is split sample-major into
 fixed batches splatted in order (render.py), so different batchings trace bit-identical paths; only

@@ -113,7 +113,14 @@ def test_mis_heuristics_furnace_mean(heuristic: str, beta: float) -> None:
     heuristic gives w = 1/2 there. MIS bounds the cube's NEE tail (w_light f cos / pdf_light
     <= rho L / 2 for beta = 2), so its variance estimate is trustworthy."""
     film = render_furnace(
-        0.8, 3, shape="cube", samples=256, strategy="mis", heuristic=heuristic, beta=beta, seed=4
+        0.8,
+        3,
+        shape="cube",
+        samples=256,
+        strategy="mis",
+        heuristic=heuristic,
+        mis_power=beta,
+        seed=4,
     )
     z = image_mean_z(film, closed_form(0.8, 3))
     assert abs(z) <= Z_LIMIT, z

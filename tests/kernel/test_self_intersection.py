@@ -2,8 +2,9 @@
 
 embreex has no tnear: a ray starting on a surface hits it at t = 0 unless its origin is moved off
 (TESTING.md section 4). geometry.spawn offsets along the geometric normal by a bound on the float32
-rounding of the triangle (SPAWN_RELATIVE_OFFSET x its largest coordinate); PreparedScene re-centres
-the scene in float64 first. Oracles: a ray leaving a triangle can never hit that triangle, nor any
+rounding of the triangle (SPAWN_RELATIVE_OFFSET x its largest coordinate); hit points are float32
+from barycentrics, as the integrator computes them; PreparedScene re-centres and scales the scene
+in float64 first. Oracles: a ray leaving a triangle can never hit that triangle, nor any
 triangle of the same plane, nor (leaving outwards) any facet of a convex closed mesh; and a closed
 slab between the lights and a floor lets exactly zero light through.
 """
@@ -26,7 +27,8 @@ from ember.kernel import (
 )
 from ember.kernel.accel import Accel
 from ember.kernel.geometry import Triangles, spawn
-from ember.kernel.integrator import PreparedScene
+from ember.kernel.prepare import PreparedScene
+from ember.kernel.vec import dot, gather
 
 RAYS = 20_000  # the criterion asks for 1000; Embree makes 20x that cheap
 
@@ -48,20 +50,21 @@ def build_mesh(offset: np.ndarray) -> tuple[Mesh, np.ndarray]:
 
 
 def random_rays(tris: Triangles, seed: int):
-    """Origins on random triangles (a quarter near edges and corners), directions uniform on the
-    sphere (both sides), a quarter of them grazing the surface at 1e-6..1e-2 rad."""
+    """Origins on random triangles (a quarter near edges and corners), computed in float32 from
+    barycentrics as the integrator does; directions uniform on the sphere (both sides), a quarter
+    of them grazing the surface at 1e-6..1e-2 rad. Points and directions are (3, N)."""
     rng = np.random.default_rng(seed)
     n = RAYS
-    prim = rng.integers(0, tris.area.size, n)
+    prim = rng.integers(0, tris.size, n)
     u = rng.random((n, 2))
     near_edge = rng.random(n) < 0.25
     u[near_edge] = np.clip(rng.choice([0.0, 1.0], (near_edge.sum(), 2)), 1e-7, 1 - 1e-7)
     u[near_edge] += rng.uniform(-1e-7, 1e-7, (near_edge.sum(), 2))
     fold = u.sum(axis=1) > 1
     u[fold] = 1 - u[fold]
-    u = np.clip(u, 0.0, 1.0)
+    u = np.clip(u, 0.0, 1.0).astype(np.float32)
     p = tris.point(prim, u[:, 0], u[:, 1])
-    ng = tris.ng[prim]
+    ng = gather(tris.ng, prim).T.astype(np.float64)
     w = rng.normal(size=(n, 3))
     grazing = rng.random(n) < 0.25
     tangent = w[grazing] - (w[grazing] * ng[grazing]).sum(axis=1)[:, None] * ng[grazing]
@@ -69,24 +72,27 @@ def random_rays(tris: Triangles, seed: int):
     angle = 10.0 ** rng.uniform(-6, -2, grazing.sum()) * rng.choice([-1.0, 1.0], grazing.sum())
     w[grazing] = np.cos(angle)[:, None] * tangent + np.sin(angle)[:, None] * ng[grazing]
     w /= np.linalg.norm(w, axis=1, keepdims=True)
-    return prim, p, w
+    return prim, p, w.T.astype(np.float32)
 
 
 def same_plane(tris: Triangles, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N,) bool: triangles a and b lie in one plane (parallel normals, coincident offsets)."""
-    parallel = np.abs((tris.ng[a] * tris.ng[b]).sum(axis=1)) > 1 - 1e-9
-    gap = np.abs((tris.ng[a] * (tris.p0[b] - tris.p0[a])).sum(axis=1))
-    return parallel & (gap < 1e-9 * (1 + np.abs(tris.p0[a]).max(axis=1)))
+    na, nb = gather(tris.ng, a).astype(np.float64), gather(tris.ng, b).astype(np.float64)
+    parallel = np.abs(dot(na, nb)) > 1 - 1e-6
+    pa, pb = gather(tris.p0, a).astype(np.float64), gather(tris.p0, b).astype(np.float64)
+    gap = np.abs(dot(na, pb - pa))
+    return parallel & (gap < 1e-6 * (1 + np.abs(pa).max(axis=0)))
 
 
 def assert_no_self_hits(tris: Triangles, accel: Accel, sphere: np.ndarray, seed: int) -> dict:
     prim, p, w = random_rays(tris, seed)
-    o = spawn(p, tris.ng[prim], tris.offset[prim], w)
+    ng = gather(tris.ng, prim)
+    o = spawn(p, ng, tris.offset.take(prim), w)
     hit, t, _, _ = accel.intersect(o, w, np.full(prim.size, np.inf))
     got = hit >= 0
     own = got & (hit == prim)
     coplanar = got & same_plane(tris, prim, np.maximum(hit, 0))
-    outward = sphere[prim] & ((w * tris.ng[prim]).sum(axis=1) > 0)
+    outward = sphere[prim] & (dot(w, ng) > 0)
     sphere_again = outward & got & sphere[np.maximum(hit, 0)]
     stats = {
         "own": int(own.sum()),
@@ -106,11 +112,7 @@ def test_raw_float32_geometry_far_from_origin(offset: float) -> None:
     mesh, sphere = build_mesh(np.array([offset, -0.6 * offset, 0.3 * offset]))
     corners = mesh.vertices[mesh.triangles]
     tris = Triangles.from_corners(corners)
-    accel = Accel(corners)
-    try:
-        assert_no_self_hits(tris, accel, sphere, seed=1)
-    finally:
-        accel.close()
+    assert_no_self_hits(tris, Accel(corners), sphere, seed=1)
 
 
 def test_zero_offset_does_self_intersect() -> None:
@@ -119,10 +121,8 @@ def test_zero_offset_does_self_intersect() -> None:
     mesh, _ = build_mesh(np.array([1e5, -0.6e5, 0.3e5]))
     corners = mesh.vertices[mesh.triangles]
     tris = Triangles.from_corners(corners)
-    accel = Accel(corners)
     prim, p, w = random_rays(tris, seed=1)
-    hit, _, _, _ = accel.intersect(p, w, np.full(prim.size, np.inf))
-    accel.close()
+    hit, _, _, _ = Accel(corners).intersect(p, w, np.full(prim.size, np.inf))
     assert (hit == prim).mean() > 0.1
 
 
@@ -137,10 +137,7 @@ def test_prepared_scene_far_from_origin(offset: float) -> None:
         area_lights=AreaLights(),
     )
     ps = PreparedScene(scene, RenderSettings())
-    try:
-        assert_no_self_hits(ps.tris, ps.accel, sphere, seed=2)
-    finally:
-        ps.close()
+    assert_no_self_hits(ps.tris, ps.accel, sphere, seed=2)
 
 
 # ---- thin-slab leak --------------------------------------------------------------------------

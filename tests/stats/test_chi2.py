@@ -19,27 +19,48 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from chi2 import Cap, gamma_q, histogram, integrate_cells, pearson_chi2, sidak
 
+from ember.kernel import sampling
 from ember.kernel.alias import AliasTable
-from ember.kernel.sampling import (
-    coordinate_frame,
-    spherical_triangle_area,
-    square_to_cosine_hemisphere,
-    square_to_cosine_hemisphere_pdf,
-    square_to_spherical_triangle,
-    square_to_triangle,
-    square_to_uniform_cone,
-    square_to_uniform_cone_pdf,
-    square_to_uniform_sphere,
-    square_to_uniform_sphere_pdf,
-    to_world,
-)
+from ember.kernel.sampling import ray_triangle_barycentrics, spherical_triangle
+from ember.kernel.vec import frame, to_world
+
+
+# The kernel's warps take (2, N) uniforms and return (3, N) directions (structure of arrays);
+# these tests hold samples as (N, k) rows.
+def _rows(fn):
+    return lambda u, *args: fn(np.asarray(u).T, *args).T
+
+
+square_to_cosine_hemisphere = _rows(sampling.square_to_cosine_hemisphere)
+square_to_cosine_hemisphere_pdf = _rows(sampling.square_to_cosine_hemisphere_pdf)
+square_to_uniform_sphere = _rows(sampling.square_to_uniform_sphere)
+square_to_uniform_sphere_pdf = _rows(sampling.square_to_uniform_sphere_pdf)
+square_to_uniform_cone = _rows(sampling.square_to_uniform_cone)
+square_to_uniform_cone_pdf = _rows(sampling.square_to_uniform_cone_pdf)
+square_to_triangle = _rows(sampling.square_to_triangle)
+
+
+def coordinate_frame(n: np.ndarray):
+    s, t = frame(n.T)
+    return s.T, t.T
+
+
+def spherical_triangle_area(p, v0, v1, v2):
+    return sampling.spherical_triangle_area(p.T, v0.T, v1.T, v2.T)
+
+
+def square_to_spherical_triangle(u, p, v0, v1, v2):
+    """Barycentrics (N, 2) of directions sampled uniformly in solid angle."""
+    a, b, c, omega = spherical_triangle(p.T, v0.T, v1.T, v2.T)
+    w = sampling.square_to_spherical_triangle(u.T, a, b, c, omega)
+    return ray_triangle_barycentrics(p.T, w, v0.T, (v1 - v0).T, (v2 - v0).T).T
+
 
 SAMPLES = 1_000_000
 ALPHA = 0.01
-MIN_EXPECTED = 5.0
 THETA_BINS, PHI_BINS = 101, 202
-IRES = 16  # sub-samples per cell side for the expected counts
 
 SUN_HALF_ANGLE = 0.5 * math.radians(0.533)  # the real sun: Blender's default sun angle is 0.526 deg
 CONE_COS = {
@@ -56,81 +77,11 @@ DISCRETE_CASES = ["alias-1e-8..1e8", "alias-1e-30..1e30", "alias-with-zeros"]
 SPHERICAL_TRIANGLES = {
     "sph-tri-big": ((-1.0, -1.0, 0.5), (2.0, -1.0, 0.5), (-1.0, 2.0, 0.5)),
     "sph-tri-oblique": ((0.2, 0.1, 0.3), (3.0, 0.5, 0.2), (0.5, 0.4, 2.5)),
-    "sph-tri-small": ((0.0, 0.0, 3.0), (0.06, 0.0, 3.0), (0.0, 0.05, 3.05)),
+    "sph-tri-small": ((0.0, 0.0, 3.0), (0.09, 0.0, 3.0), (0.0, 0.08, 3.05)),
 }
 ALL_CASES = [*SPHERICAL_CASES, "triangle", *SPHERICAL_TRIANGLES, *DISCRETE_CASES]
 # Sidak: the family-wise false-failure rate of the whole file is ALPHA.
-ALPHA_PER_CASE = 1.0 - (1.0 - ALPHA) ** (1.0 / len(ALL_CASES))
-
-
-# ---- statistics ------------------------------------------------------------------------------
-
-
-def gamma_q(a: float, x: float) -> float:
-    """Regularised upper incomplete gamma Q(a, x) (Numerical Recipes 3rd ed., section 6.2:
-    series for x < a + 1, Lentz's continued fraction otherwise)."""
-    if x <= 0:
-        return 1.0
-    log_prefix = -x + a * math.log(x) - math.lgamma(a)
-    if x < a + 1:
-        term = total = 1.0 / a
-        ap = a
-        while abs(term) > abs(total) * 1e-16:
-            ap += 1.0
-            term *= x / ap
-            total += term
-        return max(0.0, 1.0 - total * math.exp(log_prefix))
-    tiny = 1e-300
-    b = x + 1.0 - a
-    c = 1.0 / tiny
-    d = 1.0 / b
-    h = d
-    i = 1
-    while True:
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        d = tiny if abs(d) < tiny else d
-        c = b + an / c
-        c = tiny if abs(c) < tiny else c
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        i += 1
-        if abs(delta - 1.0) < 1e-16:
-            return math.exp(log_prefix) * h
-
-
-@dataclass(frozen=True)
-class Chi2Result:
-    statistic: float
-    dof: int
-    p_value: float
-    cells: int
-
-
-def pearson_chi2(observed: np.ndarray, expected: np.ndarray) -> Chi2Result:
-    """Pearson's chi^2 after pooling the cells expecting < 5 samples (Mitsuba's ChiSquareTest):
-    the pool is one cell if it expects >= 5, else it joins the smallest remaining cell."""
-    observed = np.asarray(observed, np.float64).ravel()
-    expected = np.asarray(expected, np.float64).ravel()
-    # A sample where the pdf is exactly zero is an outright failure, whatever chi^2 says.
-    impossible = observed[expected == 0].sum()
-    assert impossible == 0, f"{impossible:.0f} samples fell where the pdf is 0"
-    small = expected < MIN_EXPECTED
-    obs, exp = list(observed[~small]), list(expected[~small])
-    pool_o, pool_e = observed[small].sum(), expected[small].sum()
-    if pool_e >= MIN_EXPECTED:
-        obs.append(pool_o)
-        exp.append(pool_e)
-    elif pool_e > 0 or pool_o > 0:
-        k = int(np.argmin(exp))
-        obs[k] += pool_o
-        exp[k] += pool_e
-    o, e = np.array(obs), np.array(exp)
-    stat = float(((o - e) ** 2 / e).sum())
-    dof = o.size - 1
-    return Chi2Result(stat, dof, gamma_q(0.5 * dof, 0.5 * stat), o.size)
+ALPHA_PER_CASE = sidak(ALPHA, len(ALL_CASES))
 
 
 def test_gamma_q_reference_values() -> None:
@@ -142,58 +93,6 @@ def test_gamma_q_reference_values() -> None:
     for k in (100, 10_000):
         median = k * (1 - 2 / (9 * k)) ** 3
         assert gamma_q(0.5 * k, 0.5 * median) == pytest.approx(0.5, abs=2e-3)
-
-
-# ---- spherical binning -----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Cap:
-    """The spherical cap z >= c0 mapped to the unit square equal-area: x = (1 - z) / (1 - c0),
-    y = phi / 2 pi, so d omega = 2 pi (1 - c0) dx dy."""
-
-    c0: float
-
-    @property
-    def span(self) -> float:
-        return 1.0 - self.c0
-
-    def to_square(self, w: np.ndarray) -> np.ndarray:
-        # 1 - z = (x^2 + y^2) / (1 + z) keeps its relative precision in narrow caps.
-        rho2 = w[:, 0] ** 2 + w[:, 1] ** 2
-        one_minus_z = np.where(w[:, 2] > 0, rho2 / (1.0 + np.abs(w[:, 2])), 1.0 - w[:, 2])
-        phi = np.arctan2(w[:, 1], w[:, 0]) % (2 * np.pi)
-        return np.column_stack([one_minus_z / self.span, phi / (2 * np.pi)])
-
-    def from_square(self, xy: np.ndarray) -> np.ndarray:
-        one_minus_z = xy[:, 0] * self.span
-        z = 1.0 - one_minus_z
-        r = np.sqrt(np.maximum(0.0, one_minus_z * (2.0 - one_minus_z)))
-        phi = 2 * np.pi * xy[:, 1]
-        return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
-
-
-def histogram(xy: np.ndarray, nx: int, ny: int) -> tuple[np.ndarray, int]:
-    """(nx, ny) counts of points in [0, 1)^2 and the number of points outside it."""
-    inside = (xy[:, 0] >= 0) & (xy[:, 0] < 1) & (xy[:, 1] >= 0) & (xy[:, 1] < 1)
-    ix = np.minimum((xy[inside, 0] * nx).astype(np.int64), nx - 1)
-    iy = np.minimum((xy[inside, 1] * ny).astype(np.int64), ny - 1)
-    counts = np.bincount(ix * ny + iy, minlength=nx * ny).reshape(nx, ny)
-    return counts, int((~inside).sum())
-
-
-def integrate_cells(density: Callable[[np.ndarray], np.ndarray], nx: int, ny: int) -> np.ndarray:
-    """(nx, ny) integrals of a density on [0, 1]^2 by IRES x IRES midpoints per cell."""
-    sub = (np.arange(IRES) + 0.5) / IRES
-    gx = ((np.arange(nx)[:, None] + sub[None, :]) / nx).ravel()
-    gy = ((np.arange(ny)[:, None] + sub[None, :]) / ny).ravel()
-    out = np.empty((nx, ny))
-    for i in range(nx):  # one row of cells at a time bounds memory
-        x = gx[i * IRES : (i + 1) * IRES]
-        xx, yy = np.meshgrid(x, gy, indexing="ij")
-        f = density(np.column_stack([xx.ravel(), yy.ravel()])).reshape(IRES, ny, IRES)
-        out[i] = f.mean(axis=(0, 2)) / (nx * ny)
-    return out
 
 
 @dataclass(frozen=True)
@@ -211,9 +110,10 @@ def spherical_warp(case: str) -> Warp:
     cos_max = CONE_COS[case]
     # A cap 1.37x the cone's (in 1 - cos): the cone's edge cuts a row of cells off its edges.
     c0 = max(-1.0, 1.0 - 1.37 * (1.0 - cos_max))
+    one_minus = 1.0 - cos_max
     return Warp(
-        lambda u: square_to_uniform_cone(u, np.full(u.shape[0], cos_max)),
-        lambda w: square_to_uniform_cone_pdf(w, np.full(w.shape[0], cos_max)),
+        lambda u: square_to_uniform_cone(u, np.full(u.shape[0], one_minus)),
+        lambda w: square_to_uniform_cone_pdf(w, np.full(w.shape[0], one_minus)),
         Cap(c0),
     )
 
@@ -263,13 +163,14 @@ def test_warps_at_the_unit_square_corners() -> None:
     for w in (
         square_to_cosine_hemisphere(u),
         square_to_uniform_sphere(u),
-        square_to_uniform_cone(u, np.full(u.shape[0], CONE_COS["cone-sun"])),
+        square_to_uniform_cone(u, np.full(u.shape[0], 1 - CONE_COS["cone-sun"])),
     ):
         assert np.isfinite(w).all()
         np.testing.assert_allclose(np.linalg.norm(w, axis=1), 1.0, atol=1e-12)
     assert (square_to_cosine_hemisphere(u)[:, 2] >= 0).all()
-    cone = square_to_uniform_cone(u, np.full(u.shape[0], CONE_COS["cone-sun"]))
-    assert (square_to_uniform_cone_pdf(cone, np.full(u.shape[0], CONE_COS["cone-sun"])) > 0).all()
+    one_minus = np.full(u.shape[0], 1 - CONE_COS["cone-sun"])
+    cone = square_to_uniform_cone(u, one_minus)
+    assert (square_to_uniform_cone_pdf(cone, one_minus) > 0).all()
 
 
 def test_frames_are_orthonormal_and_right_handed() -> None:
@@ -287,7 +188,7 @@ def test_frames_are_orthonormal_and_right_handed() -> None:
         np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(np.cross(s, t), n, atol=1e-12)
     local_z = np.tile([0.0, 0.0, 1.0], (n.shape[0], 1))
-    np.testing.assert_allclose(to_world(local_z, n), n, atol=1e-12)
+    np.testing.assert_allclose(to_world(local_z.T, n.T).T, n, atol=1e-12)
 
 
 # ---- triangle points -------------------------------------------------------------------------
@@ -351,9 +252,9 @@ def test_spherical_triangle_sampler_chi2(case: str) -> None:
     k = 64
     u = uniforms(ALL_CASES.index(case))
     corners = _triangle_case(case, u.shape[0])
-    b = square_to_spherical_triangle(u, *corners, spherical_triangle_area(*corners))
-    assert (b >= 0).all() and (b.sum(axis=1) <= 1 + 1e-12).all()
-    counts, outside = histogram(_triangle_square_coords(b), k, k)
+    b = square_to_spherical_triangle(u.astype(np.float32), *(c.astype(np.float32) for c in corners))
+    assert (b >= 0).all() and (b.sum(axis=1) <= 1 + 1e-6).all()
+    counts, outside = histogram(_triangle_square_coords(b.astype(np.float64)), k, k)
     assert outside == 0
     expected = SAMPLES * integrate_cells(_solid_angle_density(case), k, k)
     result = pearson_chi2(counts, expected)

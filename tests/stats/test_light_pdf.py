@@ -2,10 +2,11 @@
 `PdfMethod` test, TESTING.md section 3).
 
 MIS is unbiased only if the pdf NEE reports when it samples a light point equals the pdf the BSDF
-strategy looks up when its ray hits that same point. With the same stored float64 area, normal and
-pmf, the two must agree to a few ulp; through Embree (float32 hit distance, spawned origin) to
-float32 precision. Also: every soft-sun sample lies inside its cone with the same pdf `sun_pdf`
-returns, the world pdf matches the integrator's lookup, and sliver emitters keep float64 areas.
+strategy looks up when its ray hits that same point. With the same stored area, normal and pmf,
+the two must agree to a few float32 ulp (the kernel shades in float32); through Embree (float32
+hit distance, spawned origin) to float32 precision. Also: every soft-sun sample lies inside its
+cone with the pdf the escaped-ray lookup returns, the world pdf matches the integrator's lookup,
+and sliver emitters keep areas computed in float64.
 """
 
 from __future__ import annotations
@@ -26,12 +27,12 @@ from ember.kernel import (
     scenes,
 )
 from ember.kernel.geometry import spawn
-from ember.kernel.integrator import PreparedScene
-from ember.kernel.lights import KIND_POINT, KIND_SUN, KIND_TRIANGLE, KIND_WORLD
-from ember.kernel.sampling import dot
+from ember.kernel.lights import KIND_POINT, KIND_SUN, KIND_TRIANGLE, KIND_WORLD, TriangleEmitters
+from ember.kernel.prepare import PreparedScene
+from ember.kernel.vec import dot, gather
 
 N = 200_000
-ULP_RTOL = 8 * np.finfo(np.float64).eps  # "about one ulp": a few roundings of the same formula
+ULP_RTOL = 8 * np.finfo(np.float32).eps  # "about one ulp": a few roundings of the same formula
 SLIVER_HEIGHT = 1e-6  # a 1 m x 1 um triangle: aspect ratio 1e6
 
 
@@ -85,53 +86,57 @@ def prepared(request) -> PreparedScene:
 
 
 def receiver_points(ps: PreparedScene, n: int, seed: int) -> np.ndarray:
-    """(n, 3) re-centred points on the receiver (triangles 0 and 1 of the mesh)."""
+    """(3, n) kernel-frame points on the receiver (triangles 0 and 1 of the mesh)."""
     rng = np.random.default_rng(seed)
     prim = rng.integers(0, 2, n)
-    u = rng.random((n, 2))
-    fold = u.sum(axis=1) > 1
-    u[fold] = 1 - u[fold]
-    return ps.tris.point(prim, u[:, 0], u[:, 1])
+    u = rng.random((2, n)).astype(np.float32)
+    fold = u.sum(axis=0) > 1
+    u[:, fold] = 1 - u[:, fold]
+    t = ps.tris
+    return gather(t.p0, prim) + u[0] * gather(t.e1, prim) + u[1] * gather(t.e2, prim)
 
 
 def draw(ps: PreparedScene, seed: int):
     rng = np.random.default_rng(seed)
     p = receiver_points(ps, N, seed)
-    u_pick, u = rng.random(N), rng.random((N, 2))
-    ls = ps.lights.sample(p, u_pick, u)
+    u_pick, u = rng.random(N), rng.random((2, N)).astype(np.float32)
+    ls = ps.lights.sample(p, u, u_pick)
     entry = ps.lights.table.sample(u_pick)  # the entry `sample` picked with the same uniform
     return p, ls, entry
 
 
 def test_triangle_sample_pdf_equals_lookup_pdf(prepared: PreparedScene) -> None:
-    """Same point, same stored numbers: triangle_pdf(entry, |q - p|, cos_l) == the sampled pdf."""
+    """Same point, same stored numbers: the emission lookup's pdf(entry, p, |q - p|, cos_l)
+    equals the sampled pdf."""
     lights = prepared.lights
     p, ls, entry = draw(prepared, 1)
     is_tri = (lights.kind[entry] == KIND_TRIANGLE) & ls.valid
     assert is_tri.mean() > 0.1
     idx = lights.local[entry[is_tri]]
     # The integrator's cosine (dot with the stored normal, the same rounding as the sampler's).
-    cos_l = -dot(ls.wi[is_tri], lights.tri.ng[idx])
-    lookup = lights.triangle_pdf(idx, ls.dist[is_tri], cos_l, p[is_tri])
+    ng = gather(lights.triangles.table[TriangleEmitters.NG], idx)
+    cos_l = -dot(ls.wi[:, is_tri], ng)
+    lookup = lights.triangles.pdf(idx, p[:, is_tri], ls.dist[is_tri], cos_l)
     np.testing.assert_allclose(lookup, ls.pdf[is_tri], rtol=ULP_RTOL, atol=0)
     # Every emitter, the sliver included, was sampled.
-    assert np.unique(idx).size == lights.n_tri
+    assert np.unique(idx).size == lights.triangles.size
 
 
 def test_triangle_pdf_through_the_integrator_path(prepared: PreparedScene) -> None:
     """The integrator's lookup: a BSDF ray along wi from the spawned origin finds the sampled
-    emitter (main BVH for mesh emitters, light BVH for area lights) and evaluates triangle_pdf at
+    emitter (main BVH for mesh emitters, light BVH for area lights) and evaluates its pdf at
     Embree's float32 hit distance and the hit triangle's stored normal. Agreement is then limited
     by float32 t and the origin offset (both ~1e-7 relative), not by any mismatch of areas,
     normals, pmfs or emitter ids."""
     ps, lights = prepared, prepared.lights
     p, ls, entry = draw(prepared, 2)
-    is_tri = (lights.kind[entry] == KIND_TRIANGLE) & ls.valid & (ls.wi[:, 2] > 0)
-    p, wi, pdf, want = p[is_tri], ls.wi[is_tri], ls.pdf[is_tri], lights.local[entry[is_tri]]
-    ng = np.tile([0.0, 0.0, 1.0], (p.shape[0], 1))
-    o = spawn(p, ng, ps.tris.offset[np.zeros(p.shape[0], np.int64)], wi)
-    prim, t, _, _ = ps.accel.intersect(o, wi, np.full(p.shape[0], 1e30))
-    lprim, lt, _, _ = ps.light_accel.intersect(o, wi, np.where(prim >= 0, t, 1e30))
+    is_tri = (lights.kind[entry] == KIND_TRIANGLE) & ls.valid & (ls.wi[2] > 0)
+    p, wi, pdf, want = p[:, is_tri], ls.wi[:, is_tri], ls.pdf[is_tri], lights.local[entry[is_tri]]
+    n = p.shape[1]
+    ng = np.tile(np.float32([[0], [0], [1]]), (1, n))
+    o = spawn(p, ng, np.full(n, ps.tris.offset[0]), wi)
+    prim, t, _, _ = ps.accel.intersect(o, wi, np.full(n, 1e30))
+    lprim, lt, _, _ = ps.light_accel.intersect(p, wi, np.where(prim >= 0, t, 1e30))
     on_light = lprim >= 0
     got = np.where(on_light, ps.entry_of_light_prim[np.maximum(lprim, 0)], -1)
     mesh_hit = ~on_light & (prim >= 0)
@@ -140,39 +145,42 @@ def test_triangle_pdf_through_the_integrator_path(prepared: PreparedScene) -> No
     # Only occlusion by another emitter may change the hit (the scene is built so it is rare).
     assert same.mean() > 0.99, same.mean()
     hit_ng = np.where(
-        on_light[:, None],
-        ps.light_tris.ng[np.maximum(lprim, 0)],
-        ps.tris.ng[np.maximum(prim, 0)],
+        on_light,
+        gather(ps.light_tris.ng, np.maximum(lprim, 0)),
+        gather(ps.tris.ng, np.maximum(prim, 0)),
     )
     dist = np.where(on_light, lt, t)[same]
     cos = -dot(hit_ng, wi)[same]
     # The integrator passes the vertex the ray left from (unoffset), as the sampler saw it.
-    lookup = lights.triangle_pdf(got[same], dist, cos, p[same])
+    lookup = lights.triangles.pdf(got[same], p[:, same], dist, cos)
     rel = np.abs(lookup / pdf[same] - 1)
-    # The ray starts `offset` off the surface along ng, so it meets the emitter's plane
-    # offset (ng . n_l) / cos_l before q: pdf ~ t^2 shifts by 2 offset / (t |cos_l|). Float32 t
-    # adds ~1e-7. This mismatch only perturbs MIS weights (a relative bias ~ offset / t ~ 1e-6).
-    offset = ps.tris.offset[0]
-    bound = 2.0 * offset / (dist * np.abs(cos)) * (1 + 1e-3) + 1e-6
+    # A mesh emitter's ray starts `offset` off the surface along ng, so it meets the emitter's
+    # plane offset (ng . n_l) / cos_l before q: pdf ~ t^2 shifts by 2 offset / (t |cos_l|).
+    # Float32 t and q add a few 1e-7. This only perturbs MIS weights (a relative bias ~1e-6).
+    offset = float(ps.tris.offset[0])
+    bound = 2.0 * offset / (dist * np.abs(cos)) * (1 + 1e-3) + 2e-6
     assert (rel <= bound).all(), (rel / bound).max()
     assert np.median(rel) < 1e-5
 
 
 def test_sliver_emitter_area_in_float64(prepared: PreparedScene) -> None:
-    """A 1 m x 1 um emitter keeps its area to ~1e-9 (float32 would lose ~0.3%)."""
-    lights = prepared.lights
-    area = np.sort(lights.tri.area)
-    assert area[0] == pytest.approx(0.5 * SLIVER_HEIGHT, rel=1e-9)
+    """A 1 m x 1 um emitter keeps its area to ~1e-9 (a float32 cross product would lose ~0.3%);
+    the float32 copy pdfs read is that area rounded once."""
+    tri = prepared.lights.triangles
+    k = int(np.argmin(tri.area))
+    sliver = 0.5 * SLIVER_HEIGHT * prepared.frame.scale**2
+    assert tri.area[k] == pytest.approx(sliver, rel=1e-9)
+    assert tri.table[TriangleEmitters.AREA, k] == pytest.approx(sliver, rel=1e-7)
 
 
 def test_soft_sun_samples_match_sun_pdf(prepared: PreparedScene) -> None:
     lights = prepared.lights
     _, ls, entry = draw(prepared, 3)
-    for s in range(lights.n_sun):
+    for s in range(lights.suns.size):
         sel = (lights.kind[entry] == KIND_SUN) & (lights.local[entry] == s)
         assert sel.sum() > 100
-        looked_up = lights.sun_pdf(s, ls.wi[sel])
-        assert (looked_up > 0).all()  # every sample lies inside its own cone
+        inside, looked_up = lights.suns.escaped(s, ls.wi[:, sel])
+        assert inside.all()  # every sample lies inside its own cone
         np.testing.assert_allclose(looked_up, ls.pdf[sel], rtol=ULP_RTOL, atol=0)
         assert not ls.is_delta[sel].any()
 
@@ -182,11 +190,11 @@ def test_world_and_point_pdfs(prepared: PreparedScene) -> None:
     _, ls, entry = draw(prepared, 4)
     world = lights.kind[entry] == KIND_WORLD
     assert world.any()
-    # integrator._add_escaped looks the world pdf up as pmf_world / (4 pi).
-    np.testing.assert_allclose(ls.pdf[world], lights.pmf_world * 0.25 / np.pi, rtol=ULP_RTOL)
+    # integrator.add_escaped looks the world pdf up as WorldEmitter.pdf().
+    np.testing.assert_allclose(ls.pdf[world], lights.world.pdf(), rtol=ULP_RTOL)
     point = lights.kind[entry] == KIND_POINT
     assert point.any() and ls.is_delta[point].all()
-    np.testing.assert_allclose(ls.pdf[point], lights.pmf[entry[point]], rtol=0)
+    np.testing.assert_allclose(ls.pdf[point], lights.pmf[entry[point]], rtol=ULP_RTOL)
 
 
 def test_light_pmf_is_normalised(prepared: PreparedScene) -> None:

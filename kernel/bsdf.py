@@ -1,0 +1,86 @@
+"""The BSDF layer: every material kind behind one vectorised interface.
+
+    sample(si, sel, u) -> BSDFSample(wi, weight = f cos / pdf, pdf, is_delta)
+    eval(si, sel, wi)  -> f cos          (f: the BSDF, cos: |wi . ns|; Mitsuba's convention)
+    pdf(si, sel, wi)   -> solid-angle pdf of `sample` producing wi
+
+over the lanes `sel` (a slice or an index array) of a SurfaceInteraction. NEE evaluates
+eval/pdf at the light's direction, BSDF sampling calls sample; both go through here, and the pdf
+MIS weighs with is the one `sample` draws from. Directions are (3, N) float32 unit vectors,
+leaving the surface; values are float64. Sources: PBRT 4th ed. sections 9.2 (Lambertian) and 9.3
+(specular reflection); a shading normal on ng's side, light below the geometric surface is
+blocked (no leaks through it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sampling import INV_PI, square_to_cosine_hemisphere
+from .scene import MATERIAL_DIFFUSE, MATERIAL_MIRROR
+from .vec import dot, to_world
+
+
+@dataclass
+class BSDFSample:
+    wi: np.ndarray  # (3, N) float32 sampled direction
+    weight: np.ndarray  # (3, N) float64 f cos / pdf (0 where the sample failed)
+    pdf: np.ndarray  # (N,) float32 solid-angle pdf (0 for delta lobes)
+    is_delta: bool  # every lane of this kind samples a delta lobe
+
+
+class Lambertian:
+    """f = albedo / pi, sampled by the cosine-weighted hemisphere about ns."""
+
+    is_delta = False
+
+    def sample(self, si, sel, u: np.ndarray) -> BSDFSample:
+        ns = si.ns[:, sel]
+        wi = to_world(square_to_cosine_hemisphere(u), ns)
+        cos = dot(wi, ns)
+        # f cos / pdf = albedo exactly; a direction under the geometric surface is blocked.
+        above = dot(wi, si.ng[:, sel]) > 0
+        return BSDFSample(wi, si.albedo[:, sel] * above, cos * INV_PI, False)
+
+    def eval(self, si, sel, wi: np.ndarray) -> np.ndarray:
+        cos = np.maximum(dot(wi, si.ns[:, sel]), 0) * (dot(wi, si.ng[:, sel]) > 0)
+        return si.albedo[:, sel] * (cos * INV_PI)
+
+    def pdf(self, si, sel, wi: np.ndarray) -> np.ndarray:
+        return np.maximum(dot(wi, si.ns[:, sel]), 0) * INV_PI
+
+
+class Mirror:
+    """Ideal specular reflection, wi = 2 (wo . ns) ns - wo (PBRT 4e eq. 9.1), reflectance
+    albedo: a delta lobe (eval and pdf are 0 for any given direction)."""
+
+    is_delta = True
+
+    def sample(self, si, sel, u: np.ndarray) -> BSDFSample:
+        ns, wo = si.ns[:, sel], si.wo[:, sel]
+        wi = 2 * dot(wo, ns) * ns - wo
+        above = dot(wi, si.ng[:, sel]) > 0
+        return BSDFSample(wi, si.albedo[:, sel] * above, np.zeros(wi.shape[1], wi.dtype), True)
+
+    def eval(self, si, sel, wi: np.ndarray) -> np.ndarray:
+        return np.zeros(wi.shape)
+
+    def pdf(self, si, sel, wi: np.ndarray) -> np.ndarray:
+        return np.zeros(wi.shape[1], wi.dtype)
+
+
+BSDFS = {MATERIAL_DIFFUSE: Lambertian(), MATERIAL_MIRROR: Mirror()}
+
+
+def by_kind(kinds_present, si):
+    """(bsdf, sel) for each material kind among the hits: all lanes at once when the scene has
+    one kind (no partition, no gather), else the lanes of each kind."""
+    if len(kinds_present) == 1:
+        yield BSDFS[kinds_present[0]], slice(None)
+        return
+    for k in kinds_present:
+        sel = np.flatnonzero(si.kind == k)
+        if sel.size:
+            yield BSDFS[k], sel

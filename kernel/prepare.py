@@ -1,0 +1,161 @@
+"""A Scene made ready to trace: the kernel frame, triangle tables, BVHs, materials and lights.
+
+The kernel frame is the scene re-centred on its bounding box (all meshes, area lights and point
+lights) in float64 and scaled by a power of two so its largest coordinate lies in [1, 2). Only
+then is anything rounded to float32, so the absolute position and the size of a scene do not
+matter (float32 spacing is 7.8 mm at 1e5 m, but ~1e-7 of the scene's size in this frame), and
+Embree's float32 arithmetic works on unit-sized numbers. Scaling by a power of two changes
+exponents only. Radiometry in the frame: radiance, irradiance and pdf ratios are unchanged;
+point-light intensity I becomes I scale^2 (E = I / d^2); everything emitted is divided by the
+scene's radiance scale (a power of two at least the largest emission), so float32 products stay
+far from overflow; the film multiplies it back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .accel import Accel
+from .camera import generate_rays
+from .geometry import Triangles, scene_bounds, unit_scale
+from .lights import LightSampler, PointEmitters, SunEmitters, TriangleEmitters, WorldEmitter
+from .sampler import Sampler
+from .scene import MATERIAL_MIRROR, Scene
+from .settings import RenderSettings
+from .vec import F32
+
+
+@dataclass(frozen=True)
+class Frame:
+    """kernel position = (world position - centre) * scale."""
+
+    centre: np.ndarray
+    scale: float
+    radius: float  # half the bounding box's diagonal, in the frame (light power weights)
+
+
+def scene_frame(scene: Scene) -> Frame:
+    pts = scene.point_lights
+    lo, hi = scene_bounds(
+        scene.mesh.vertices, scene.area_lights.triangles, pts.position - pts.radius[:, None],
+        pts.position + pts.radius[:, None],
+    )  # fmt: skip
+    centre = 0.5 * (lo + hi)
+    peak = float(np.abs(np.concatenate([lo - centre, hi - centre])).max())
+    scale = unit_scale(peak)
+    return Frame(centre, scale, float(0.5 * np.linalg.norm(hi - lo)) * scale)
+
+
+def radiance_scale(scene: Scene, frame: Frame) -> float:
+    """A power of two >= every emitted quantity in the kernel frame (1 for an unlit scene)."""
+    pts = scene.point_lights
+    areal = np.where(pts.radius > 0, np.pi * pts.radius**2, 0)
+    point_le = pts.intensity / np.where(areal > 0, areal, frame.scale**-2)[:, None]
+    suns = scene.sun_lights
+    sin2 = np.sin(suns.half_angle) ** 2
+    sun_le = suns.irradiance / np.where(sin2 > 0, np.pi * sin2, 1)[:, None]
+    values = [
+        scene.materials.emission,
+        scene.area_lights.radiance,
+        point_le,
+        suns.irradiance,
+        sun_le,
+        np.asarray(scene.world_radiance)[None],
+    ]
+    peak = max((float(v.max()) for v in values if v.size), default=0.0)
+    if not (np.isfinite(peak) and peak > 0):
+        return 1.0
+    return float(2.0 ** np.ceil(np.log2(peak)))
+
+
+class PreparedScene:
+    """A Scene in the kernel frame with its BVHs, material tables and light sampler."""
+
+    def __init__(self, scene: Scene, settings: RenderSettings) -> None:
+        self.scene = scene
+        self.settings = settings
+        self.sampler = Sampler(settings.sampler, settings.seed, settings.samples)
+        self.mis_power = settings.mis_exponent
+        self.has_lens = scene.camera.aperture_radius > 0
+        self.frame = frame = scene_frame(scene)
+        self.radiance_scale = r_scale = radiance_scale(scene, frame)
+        mesh, mats = scene.mesh, scene.materials
+        corners = (mesh.vertices[mesh.triangles] - frame.centre) * frame.scale
+        self.tris = Triangles.from_corners(corners)
+        self.accel = Accel(corners)
+        self.material = mesh.material_ids.astype(np.int64)
+        self.normals = (
+            None
+            if mesh.corner_normals is None
+            else np.ascontiguousarray(mesh.corner_normals.reshape(-1, 9).T, F32)
+        )
+        self.kind = mats.kind.astype(np.int64)
+        self.albedo = np.ascontiguousarray(mats.albedo.T)
+        self.emission = np.ascontiguousarray(mats.emission.T) / r_scale
+        used = np.unique(self.material) if self.material.size else np.zeros(0, np.int64)
+        self.kinds_present = sorted({int(k) for k in self.kind[used]}) or [0]
+        self.has_mirror = MATERIAL_MIRROR in self.kinds_present
+
+        area = scene.area_lights
+        light_corners = (area.triangles - frame.centre) * frame.scale
+        self.light_tris = Triangles.from_corners(light_corners)
+        self.light_accel = Accel(light_corners) if light_corners.shape[0] else None
+        self.light_radiance = np.ascontiguousarray(area.radiance.T) / r_scale
+        self.light_camera_visible = area.camera_visible
+        self._prepare_lights(corners, light_corners)
+        self.nothing_to_trace = self._nothing_to_trace()
+
+    def _prepare_lights(self, corners: np.ndarray, light_corners: np.ndarray) -> None:
+        scene, frame, r_scale, st = self.scene, self.frame, self.radiance_scale, self.settings
+        emissive = (self.emission > 0).any(axis=0)
+        mesh_emitters = np.flatnonzero(emissive[self.material])
+        emitters = Triangles.from_corners(np.concatenate([corners[mesh_emitters], light_corners]))
+        radiance = np.concatenate(
+            [self.emission[:, self.material[mesh_emitters]].T, self.light_radiance.T]
+        )
+        two_sided = np.concatenate([np.ones(mesh_emitters.size), np.zeros(light_corners.shape[0])])
+        solid_angle = st.light_sampling == "solid_angle"
+        pts = scene.point_lights
+        points = replace(
+            pts,
+            position=(pts.position - frame.centre) * frame.scale,
+            radius=pts.radius * frame.scale,
+            intensity=pts.intensity * frame.scale**2 / r_scale,
+        )
+        suns = replace(scene.sun_lights, irradiance=scene.sun_lights.irradiance / r_scale)
+        self.lights = LightSampler(
+            TriangleEmitters(emitters, radiance, two_sided, solid_angle),
+            PointEmitters(points),
+            SunEmitters(suns, frame.radius),
+            WorldEmitter(np.asarray(scene.world_radiance) / r_scale, frame.radius),
+            include_area=st.strategy != "bsdf",
+        )
+        # Emitter entry of each main-BVH and light-BVH triangle, for the MIS pdf lookup.
+        self.entry_of_prim = np.full(self.tris.size, -1, np.int64)
+        self.entry_of_prim[mesh_emitters] = np.arange(mesh_emitters.size)
+        self.entry_of_light_prim = mesh_emitters.size + np.arange(light_corners.shape[0])
+        self.has_mesh_emitters = bool(mesh_emitters.size)
+        self.world = self.lights.world
+        self.soft_suns = np.flatnonzero(self.lights.suns.soft)
+        self.areal_points = self.lights.points.areal
+        self.do_nee = not self.lights.empty
+
+    def _nothing_to_trace(self) -> bool:
+        """No camera ray can meet anything that is not black: no surface, no light it may see,
+        a black world. Every sample would be exactly 0 with alpha 0 (a camera-only scene)."""
+        pts, suns = self.scene.point_lights, self.scene.sun_lights
+        return (
+            self.tris.size == 0
+            and not self.light_camera_visible.any()
+            and not (pts.camera_visible & (pts.radius > 0)).any()
+            and not self.world.present
+            and not suns.camera_visible[self.soft_suns].any()
+        )
+
+    def camera_rays(self, pixel: np.ndarray, u_pixel: np.ndarray, u_lens: np.ndarray | None):
+        return generate_rays(self.scene.camera, self.frame, pixel, u_pixel, u_lens)
+
+    def close(self) -> None:
+        """Nothing to release explicitly (kept for callers)."""

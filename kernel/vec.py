@@ -1,0 +1,65 @@
+"""Vectors as structure-of-arrays: a (3, N) array holds N vectors as rows x, y, z.
+
+Rows are contiguous, so every operation is a plain ufunc over N numbers (on (N, 3) columns the
+same operations stride through memory: 2-9x slower at wavefront sizes). Shading runs in float32
+(twice the numbers per cache line and SIMD lane of float64); positions are in the kernel frame
+(prepare.py), where the scene spans about [-2, 2], so float32 keeps ~1e-7 of the scene's size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+F32 = np.float32
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) row-wise dot products of (3, N) arrays."""
+    out = a[0] * b[0]
+    out += a[1] * b[1]
+    out += a[2] * b[2]
+    return out
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def length(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(dot(a, a))
+
+
+def normalize(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit vectors, lengths); zero vectors stay zero."""
+    n = length(a)
+    return a * (1 / np.where(n > 0, n, 1)), n
+
+
+def frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents (s, t) with (s, t, n) right-handed orthonormal, for (3, N) unit n
+    (Duff et al. 2017, "Building an Orthonormal Basis, Revisited", JCGT 6(1))."""
+    sign = np.where(n[2] >= 0, 1, -1).astype(n.dtype)
+    a = -1 / (sign + n[2])
+    b = n[0] * n[1] * a
+    s = np.stack([1 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]])
+    t = np.stack([b, sign + n[1] * n[1] * a, -n[1]])
+    return s, t
+
+
+def to_world(local: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(3, N) local directions (z along the unit normal n) rotated into world space."""
+    s, t = frame(n)
+    return local[0] * s + local[1] * t + local[2] * n
+
+
+def gather(table: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Columns `index` of a (k, T) table: (k, N). mode="wrap" skips the bounds check (every
+    index is a valid row id here), ~1.5x faster than the default."""
+    return np.take(table, index, axis=-1, mode="wrap")
+
+
+def max3(a: np.ndarray) -> np.ndarray:
+    """(N,) largest of the three rows."""
+    return np.maximum(np.maximum(a[0], a[1]), a[2])
