@@ -43,7 +43,9 @@ def builder_version() -> str:
     return f"{h.hexdigest()[:10]}_bpy{bpy.app.version_string.replace(' ', '')}"
 
 
-def configure_cycles(scene, spp: int, seed: int, threads: int) -> None:
+def configure_cycles(
+    scene, spp: int, seed: int, threads: int, bounces: int = MAX_BOUNCES, light_tree: bool = True
+) -> None:
     scene.render.engine = "CYCLES"
     c = scene.cycles
     c.device = "CPU"
@@ -52,21 +54,24 @@ def configure_cycles(scene, spp: int, seed: int, threads: int) -> None:
     c.use_denoising = False
     c.sample_clamp_direct = c.sample_clamp_indirect = 0.0
     c.light_sampling_threshold = 0.0  # no probabilistic skipping of dim lights
+    c.use_light_tree = light_tree
     c.pixel_filter_type, c.filter_width = "BOX", 1.0
-    c.max_bounces = c.diffuse_bounces = c.glossy_bounces = MAX_BOUNCES
-    c.transmission_bounces = c.transparent_max_bounces = MAX_BOUNCES
+    c.max_bounces = c.diffuse_bounces = c.glossy_bounces = bounces
+    c.transmission_bounces = c.transparent_max_bounces = bounces
     c.time_limit = 0.0
     _common(scene, threads)
 
 
-def configure_ember(scene, spp: int, seed: int, threads: int) -> None:
+def configure_ember(scene, spp: int, seed: int, threads: int, bounces: int = MAX_BOUNCES) -> None:
     """Ember's defaults (MIS power 2, Russian roulette) with this spp, seed and thread count."""
     if not hasattr(bpy.types.Scene, "ember"):
         ember.register()
     scene.render.engine = "EMBER"
     e = scene.ember
     e.samples, e.seed, e.use_animated_seed = spp, seed, False
-    e.threads, e.max_bounces, e.time_limit = threads, MAX_BOUNCES, 0.0
+    if hasattr(e, "threads"):  # before Ember followed Blender's own Threads setting
+        e.threads = threads
+    e.max_bounces, e.time_limit = bounces, 0.0
     _common(scene, threads)
 
 

@@ -1,10 +1,11 @@
 """Build the Cornell box as a Blender scene and save it as a .blend.
 
 The geometry, colours and light are the kernel's `scenes.cornell_box` (so the .blend and the
-kernel's procedural scene are the same scene): one mesh object per material, Diffuse BSDF walls,
-an Emission ceiling light (colour x strength = the kernel's radiance; mesh emission is two-sided
-in both), a black world, and a camera with the kernel's field of view. Render settings: Ember,
-Standard view transform (the image shows radiance, not AgX's tone curve), PNG.
+kernel's procedural scene are the same scene, see `build_kernel_scene`): one mesh object per
+material, Diffuse BSDF walls, an Emission ceiling light (colour x strength = the kernel's
+radiance; mesh emission is two-sided in both), a black world, and a camera with the kernel's
+field of view. Render settings: Ember, Standard view transform (the image shows radiance, not
+AgX's tone curve), PNG.
 
     ./ember python examples/cornell_box.py --out cornell.blend [--light small] [--resolution 256]
 """
@@ -22,29 +23,35 @@ import numpy as np
 import ember
 from ember.kernel import scenes
 
-# Kernel camera: half-extent 0.42 at depth 1 on the image's shorter side (scenes.cornell_box).
-HALF_EXTENT = 0.42
 SENSOR_MM = 36.0
 
 
 def _material(name: str, albedo, emission) -> bpy.types.Material:
-    """A Diffuse BSDF of colour `albedo`, or an Emission of colour `emission` (strength 1)."""
+    """A Diffuse BSDF of colour `albedo`, an Emission of colour `emission` (strength 1), or the
+    two added (Add Shader) where a surface both reflects and emits."""
     mat = bpy.data.materials.new(name)
     if mat.node_tree is None:  # Blender before 5.0: node trees are opt-in
         mat.use_nodes = True
     nodes, links = mat.node_tree.nodes, mat.node_tree.links
     nodes.clear()
     out = nodes.new("ShaderNodeOutputMaterial")
+    shaders = []
     if np.any(emission):
         shader = nodes.new("ShaderNodeEmission")
         shader.inputs["Color"].default_value = (*emission, 1.0)
         shader.inputs["Strength"].default_value = 1.0
-        mat.diffuse_color = (*np.clip(emission, 0, 1), 1.0)
-    else:
+        shaders.append(shader)
+    if np.any(albedo) or not shaders:
         shader = nodes.new("ShaderNodeBsdfDiffuse")
         shader.inputs["Color"].default_value = (*albedo, 1.0)
-        mat.diffuse_color = (*albedo, 1.0)
-    links.new(shader.outputs[0], out.inputs["Surface"])
+        shaders.append(shader)
+    mat.diffuse_color = (*np.clip(emission if np.any(emission) else albedo, 0, 1), 1.0)
+    if len(shaders) == 2:
+        add = nodes.new("ShaderNodeAddShader")
+        links.new(shaders[0].outputs[0], add.inputs[0])
+        links.new(shaders[1].outputs[0], add.inputs[1])
+        shaders = [add]
+    links.new(shaders[0].outputs[0], out.inputs["Surface"])
     return mat
 
 
@@ -60,12 +67,15 @@ def _mesh_object(name: str, vertices: np.ndarray, triangles: np.ndarray, mat) ->
 
 
 def _camera(kernel_camera, width: int, height: int) -> bpy.types.Object:
+    """A Blender camera with the kernel camera's pose and field of view: its screen window's
+    shorter side spans +-half at depth 1 (scenes.fitted_window), and in Blender that half-extent
+    is (sensor / 2) / lens on the fitted axis (Cycles' blender/camera.cc)."""
+    x0, x1, y0, y1 = kernel_camera.screen_window
+    half = 0.5 * min(x1 - x0, y1 - y0)
     cam = bpy.data.cameras.new("Camera")
     cam.sensor_width = cam.sensor_height = SENSOR_MM
-    # Fit the sensor to the shorter side, where the kernel's half-extent is HALF_EXTENT:
-    # half-extent at depth 1 = (sensor / 2) / lens (Cycles' blender/camera.cc).
     cam.sensor_fit = "VERTICAL" if width >= height else "HORIZONTAL"
-    cam.lens = 0.5 * SENSOR_MM / HALF_EXTENT
+    cam.lens = 0.5 * SENSOR_MM / half
     cam.clip_start, cam.clip_end = 0.01, 100.0
     obj = bpy.data.objects.new("Camera", cam)
     obj.matrix_world = mathutils.Matrix(kernel_camera.world_from_camera.tolist())
@@ -89,6 +99,13 @@ def build(light: str = "large", resolution=(256, 256), samples: int = 64) -> bpy
     """Replace the current file with the Cornell box scene; return the scene."""
     width, height = (resolution, resolution) if isinstance(resolution, int) else resolution
     kernel_scene = scenes.cornell_box(light=light, resolution=(width, height))
+    return build_kernel_scene(kernel_scene, samples)
+
+
+def build_kernel_scene(kernel_scene, samples: int = 64) -> bpy.types.Scene:
+    """Replace the current file with a kernel Scene of diffuse and emissive materials and no
+    lamps (one mesh object per material, its camera, a black world); return the scene."""
+    width, height = kernel_scene.camera.width, kernel_scene.camera.height
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     mesh, table = kernel_scene.mesh, kernel_scene.materials

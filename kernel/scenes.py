@@ -276,3 +276,26 @@ def sunlit_shelter(resolution=64) -> Scene:
         sun_lights=sun,
         world_radiance=(0.05, 0.07, 0.12),
     )
+
+
+def emissive_room(resolution=64, albedo: float = 0.5, emission: float = 0.5) -> Scene:
+    """A closed room whose every wall reflects `albedo` and emits `emission`, with a
+    non-emitting diffuse sphere (albedo 0.8) on the floor: furnace-like (light everywhere,
+    every path long), a stress test of throughput and of sampling at deep bounces. Without
+    the sphere the radiance would be Le / (1 - rho) everywhere."""
+    width, height = _resolution(resolution)
+    b = MeshBuilder()
+    b.box([-1, -1, 0], [1, 1, 2], 0)
+    v, t = icosphere(3)
+    b.add(v * 0.45 + np.array([0.2, 0.1, 0.45]), t, 1)
+    materials = Materials(
+        kind=np.full(2, MATERIAL_DIFFUSE),
+        albedo=np.array([(albedo,) * 3, (0.8, 0.8, 0.8)]),
+        emission=np.array([(emission,) * 3, (0.0, 0.0, 0.0)]),
+        names=("walls", "sphere"),
+    )
+    window = fitted_window(width, height, 0.55)
+    camera = Camera(
+        look_at([-0.3, -0.95, 1.3], [0.2, 0.1, 0.45]), width, height, screen_window=window
+    )
+    return Scene(camera=camera, mesh=b.mesh(), materials=materials)

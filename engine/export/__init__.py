@@ -80,7 +80,6 @@ def export_scene(
 
     camera = export_camera(depsgraph, camera_object, resolution, border, engine, warnings)
     mesh = meshes.build()
-    lights.check_soft_falloff(mesh)
     area, points, suns = lights.build()
     world = world_radiance(scene, warnings)
     table = materials.build()

@@ -7,8 +7,9 @@ intensity follow Cycles' scene/light.cpp (`eval_fac = invarea / pi`, `Light::are
   shapes) including object scale, or P / pi when `normalize` is off; one-sided along local -Z.
   Round shapes are fans whose radius is scaled so the polygon has exactly the true area.
 - point/spot, radius 0: I = P / (4 pi) (Light::area returns 4 for radius 0), or P / pi.
-- point, radius r: a sphere of radiance P / (4 pi^2 r^2) (or P / pi), tessellated as an
-  outward icosphere scaled to the sphere's true area 4 pi r^2 so its power is exact.
+- point/spot, radius r: radiance P / (4 pi^2 r^2) (or P / pi), the kernel's intensity I with
+  I / (pi r^2) = that radiance; a sphere, or with Soft Falloff (Blender's default) a disk of
+  radius r facing each shading point (Cycles' light/point.h), which the kernel models as such.
 - spot cone (kernel/light/spot.h): smoothstep((cos - cos_half) / ((1 - cos_half) * blend)).
 - sun: irradiance S at normal incidence for any angle (eval_fac = 1 / (pi sin^2(angle/2)) for
   the disk radiance), or S pi sin^2(angle/2) when `normalize` is off; half angle = angle / 2.
@@ -18,16 +19,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...kernel import AreaLights, Mesh, PointLights, SunLights
-from ...kernel.scenes import icosphere
+from ...kernel import AreaLights, PointLights, SunLights
 from .materials import NodeEvaluator, active_link, uses_node_tree
 from .report import ExportWarnings
 
 DISK_SEGMENTS = 64
-SPHERE_SUBDIVISIONS = 2  # 320 triangles
-# Soft falloff (a disk facing the shading point) and a sphere differ by r^2 / (d^2 + r^2) in
-# irradiance at distance d (TESTING.md 2): warn once that reaches 1% somewhere in the scene.
-SOFT_FALLOFF_TOLERANCE = 0.01
 SPREAD_FULL = np.pi - 1e-6  # Blender stores the 180 degree default as float32(pi)
 
 
@@ -103,19 +99,6 @@ def area_light_triangles(light, world: np.ndarray) -> tuple[np.ndarray, float]:
     return _orient(tris, direction), area
 
 
-def sphere_triangles(centre: np.ndarray, radius: float) -> np.ndarray:
-    """Outward icosphere whose total area equals the sphere's, 4 pi r^2."""
-    v, t = icosphere(SPHERE_SUBDIVISIONS)
-    corners = v[t]
-    area = (
-        0.5
-        * np.linalg.norm(
-            np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1
-        ).sum()
-    )
-    return centre + corners * radius * np.sqrt(4.0 * np.pi / area)
-
-
 class LightCollector:
     """Accumulates Blender light instances into the kernel's three light tables."""
 
@@ -129,11 +112,13 @@ class LightCollector:
         self.spot_dir: list[np.ndarray] = []
         self.spot_cos: list[float] = []
         self.spot_smooth: list[float] = []
+        self.point_radius: list[float] = []
+        self.point_soft: list[bool] = []
+        self.point_visible: list[bool] = []
         self.sun_dir: list[np.ndarray] = []
         self.sun_irradiance: list[np.ndarray] = []
         self.sun_half: list[float] = []
         self.sun_visible: list[bool] = []
-        self.soft_falloff: list[tuple[str, np.ndarray, float]] = []  # (name, centre, radius)
         self.count = 0
         self._visible = False
 
@@ -182,25 +167,17 @@ class LightCollector:
         self.area_visible.append(np.full(tris.shape[0], self._visible))
 
     def _point(self, light, world, power, user) -> None:
-        centre = world[:3, 3].copy()
-        radius = float(light.shadow_soft_size)
-        is_spot = light.type == "SPOT"
-        if radius > 0 and not is_spot:
-            norm = 4.0 * np.pi * np.pi * radius * radius if light.normalize else np.pi
-            tris = sphere_triangles(centre, radius)
-            self._add_area(tris, power / norm)
-            if light.use_soft_falloff:
-                self.soft_falloff.append((light.name, centre, radius))
-            return
-        if radius > 0:
-            self.warnings.add(
-                f"Light '{light.name}': spot radius {radius:.3g} m approximated as a point "
-                "(hard shadows, same power)",
-                user,
-            )
-        self.point_pos.append(centre)
-        self.point_intensity.append(power / (4.0 * np.pi) if light.normalize else power / np.pi)
-        if is_spot:
+        radius = max(float(light.shadow_soft_size), 0.0)
+        self.point_pos.append(world[:3, 3].copy())
+        if light.normalize:
+            intensity = power / (4.0 * np.pi)
+        else:  # Cycles: radiance P / pi for radius > 0, intensity P / pi for radius 0
+            intensity = power * radius * radius if radius > 0 else power / np.pi
+        self.point_intensity.append(intensity)
+        self.point_radius.append(radius)
+        self.point_soft.append(bool(light.use_soft_falloff))
+        self.point_visible.append(self._visible)
+        if light.type == "SPOT":
             cos_half = float(np.cos(0.5 * light.spot_size))
             self.spot_dir.append(_unit(-world[:3, 2]))
             self.spot_cos.append(cos_half)
@@ -227,25 +204,6 @@ class LightCollector:
         self.sun_half.append(half)
         self.sun_visible.append(self._visible)
 
-    def check_soft_falloff(self, mesh: Mesh) -> None:
-        """Warn for sphere lights whose soft falloff changes the lighting by > 1%."""
-        if not self.soft_falloff or mesh.vertices.shape[0] == 0:
-            return
-        lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
-        for name, centre, radius in self.soft_falloff:
-            # The bounding box gives a lower bound on the distance: skip the exact O(T) search
-            # when even that bound keeps the difference under the tolerance.
-            d_box = float(np.linalg.norm(np.maximum(np.maximum(lo - centre, centre - hi), 0.0)))
-            if radius * radius / (d_box * d_box + radius * radius) <= SOFT_FALLOFF_TOLERANCE:
-                continue
-            d = nearest_distance(centre, mesh)
-            if radius * radius / (d * d + radius * radius) > SOFT_FALLOFF_TOLERANCE:
-                self.warnings.add(
-                    f"Light '{name}': soft falloff approximated by a sphere light (up to "
-                    f"{100 * radius * radius / (d * d):.0f}% brighter within {d:.3g} m; disable "
-                    "Soft Falloff for an exact match)"
-                )
-
     def build(self) -> tuple[AreaLights, PointLights, SunLights]:
         area = (
             AreaLights(
@@ -263,6 +221,9 @@ class LightCollector:
                 np.array(self.spot_dir),
                 np.array(self.spot_cos),
                 np.array(self.spot_smooth),
+                np.array(self.point_radius),
+                np.array(self.point_soft),
+                np.array(self.point_visible),
             )
             if self.point_pos
             else PointLights()
@@ -278,50 +239,3 @@ class LightCollector:
             else SunLights()
         )
         return area, points, suns
-
-
-def nearest_distance(p: np.ndarray, mesh: Mesh, chunk: int = 1 << 18) -> float:
-    """Distance from point p to the nearest triangle (Ericson, Real-Time Collision Detection,
-    section 5.1.5, closest point on a triangle, evaluated by Voronoi region), inf if none."""
-    best = np.inf
-    for start in range(0, mesh.triangles.shape[0], chunk):
-        c = mesh.vertices[mesh.triangles[start : start + chunk]]
-        q = closest_point_on_triangles(p, c[:, 0], c[:, 1], c[:, 2])
-        best = min(best, float(np.sqrt(((q - p) ** 2).sum(axis=1).min())))
-    return best
-
-
-def closest_point_on_triangles(p, a, b, c) -> np.ndarray:
-    """(N, 3) closest points to p on triangles (a, b, c), each (N, 3)."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        v = vb / denom
-        w = vc / denom
-        out = a + ab * v[:, None] + ac * w[:, None]  # interior
-        # Edges, then vertices (later assignments take precedence, as in Ericson's early-outs).
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        on_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
-        out = np.where(on_bc[:, None], b + (c - b) * t_bc[:, None], out)
-        t_ac = d2 / (d2 - d6)
-        on_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-        out = np.where(on_ac[:, None], a + ac * t_ac[:, None], out)
-        t_ab = d1 / (d1 - d3)
-        on_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-        out = np.where(on_ab[:, None], a + ab * t_ab[:, None], out)
-    out = np.where(((d6 >= 0) & (d5 <= d6))[:, None], c, out)
-    out = np.where(((d3 >= 0) & (d4 <= d3))[:, None], b, out)
-    out = np.where(((d1 <= 0) & (d2 <= 0))[:, None], a, out)
-    # Degenerate triangles leave NaN: fall back to the nearest corner.
-    bad = ~np.isfinite(out).all(axis=1)
-    if bad.any():
-        corners = np.stack([a[bad], b[bad], c[bad]], axis=1)
-        k = ((corners - p) ** 2).sum(2).argmin(1)
-        out[bad] = corners[np.arange(k.size), k]
-    return out

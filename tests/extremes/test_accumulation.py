@@ -23,7 +23,7 @@ import threading
 
 import numpy as np
 import pytest
-from extreme_scenes import assert_finite_film
+from direct_scenes import assert_finite_film
 
 from ember.kernel import (
     AreaLights,

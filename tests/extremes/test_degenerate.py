@@ -13,7 +13,7 @@ import re
 
 import numpy as np
 import pytest
-from extreme_scenes import (
+from direct_scenes import (
     ALBEDO,
     Emitter,
     View,

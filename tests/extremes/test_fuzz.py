@@ -18,7 +18,7 @@ Two tests: 300 valid scenes (300 renders) and 300 mixed ones with at most one fa
 from __future__ import annotations
 
 import numpy as np
-from extreme_scenes import assert_finite_film
+from direct_scenes import assert_finite_film
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

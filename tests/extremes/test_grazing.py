@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from extreme_scenes import (
+from direct_scenes import (
     Emitter,
     View,
     assert_finite_film,
@@ -40,7 +40,7 @@ STRATEGIES = [
 
 
 def bound(strategy: str, emitters: list[Emitter]) -> np.ndarray | None:
-    """An upper bound on one sample (extreme_scenes.bounded_variance: judges zero-variance
+    """An upper bound on one sample (direct_scenes.bounded_variance: judges zero-variance
     pixels). BSDF: rho L on the plane, L on a mesh emitter seen from above. MIS with one light
     and the power heuristic: the BSDF part is rho L w_b <= rho L and the NEE part
     f L cos w_l / p_l = f L cos p_l / (p_l^2 + p_b^2) <= f L cos / (2 p_b) = rho L / 2, so 2 L

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from extreme_scenes import (
+from direct_scenes import (
     Emitter,
     Occluders,
     View,

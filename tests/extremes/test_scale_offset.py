@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from extreme_scenes import (
+from direct_scenes import (
     Emitter,
     View,
     check_image,

@@ -504,30 +504,25 @@ def test_light_node_tree_emission_scales_the_light(scene):
     assert res.warnings == []
 
 
-def test_sphere_light_radiance_power_and_outward_faces(scene):
+@pytest.mark.parametrize("normalize", [True, False])
+@pytest.mark.parametrize("soft", [True, False])
+def test_point_light_of_radius_keeps_its_shape(scene, soft, normalize):
+    """Radius and Soft Falloff reach the kernel as such (no tessellation, no approximation):
+    radiance P / (4 pi^2 r^2) (P / pi without Normalize, as Cycles), written as the intensity
+    I with I / (pi r^2) = that radiance."""
     light_scene(scene)
-    sb.light(
-        scene, "POINT", "Bulb", 100.0, (0, 0, 3), shadow_soft_size=0.25, use_soft_falloff=False
+    obj = sb.light(
+        scene, "POINT", "Bulb", 100.0, (0, 0, 3), shadow_soft_size=0.25, use_soft_falloff=soft
     )
+    obj.data.normalize = normalize
     res = export()
-    al = res.scene.area_lights
-    r = 0.25
-    assert tri_areas_of(al.triangles).sum() == pytest.approx(4 * np.pi * r * r, rel=1e-9)
-    assert np.allclose(al.radiance, 100.0 / (4 * np.pi**2 * r * r))
-    # Power pi L A equals P: the far field is exact.
-    assert (np.pi * al.radiance[:, 0] * tri_areas_of(al.triangles)).sum() == pytest.approx(100.0)
-    outward = al.triangles.mean(axis=1) - (0, 0, 3)
-    assert (np.einsum("ij,ij->i", geometric_normals(al.triangles), outward) > 0).all()
-    assert not any("soft falloff" in w for w in res.warnings)
-
-
-def test_soft_falloff_warns_only_when_it_matters(scene):
-    light_scene(scene)  # a unit cube at the origin: its top face is at z = 0.5
-    sb.light(scene, "POINT", "Far", 10.0, (0, 0, 20.5), shadow_soft_size=0.1)  # r/d = 0.005
-    sb.light(scene, "POINT", "Near", 10.0, (0, 0, 1.0), shadow_soft_size=0.2)  # r/d = 0.4
-    warnings = export().warnings
-    assert [w for w in warnings if "soft falloff" in w and "'Near'" in w]
-    assert not [w for w in warnings if "'Far'" in w]
+    pl, r = res.scene.point_lights, 0.25
+    assert res.scene.area_lights.triangles.shape[0] == 0
+    assert pl.radius.tolist() == [r] and pl.soft_falloff.tolist() == [soft]
+    radiance = 100.0 / (4 * np.pi**2 * r * r) if normalize else 100.0 / np.pi
+    np.testing.assert_allclose(pl.intensity / (np.pi * r * r), radiance, rtol=1e-12)
+    assert not pl.camera_visible.any()  # Blender lights: camera rays pass through them
+    assert res.warnings == []
 
 
 def test_spot_light_cone_as_cycles(scene):

@@ -1,4 +1,4 @@
-"""Scene builders and checks shared by the extremes suite (issue 5).
+"""Direct-lighting scenes and their checks, shared by the extremes suite and the light tests.
 
 Direct-lighting scenes: a Lambertian receiver plane z = 0 of albedo ALBEDO seen from straight
 above by an orthographic camera, lit by planar emitters (one-sided area lights, or two-sided

@@ -1,0 +1,257 @@
+"""Ember beside Cycles on the same .blend files, in one run: time to equal error and kernel speed.
+
+    ./ember python benchmarks/vs_cycles.py [--resolution 256] [--spp 64] [--threads 2]
+        [--scenes cornell_large,cornell_small,emissive_room] [--out docs/vs_cycles] [--quick]
+
+Each scene is a kernel procedural scene (kernel/scenes.py) saved as a .blend by
+examples/cornell_box.build_kernel_scene, so both engines render exactly the same geometry,
+materials (Diffuse BSDF and Emission) and camera. Both render through bpy.ops.render.render to
+32-bit linear EXR, timed as the wall time of that call (scene sync, BVH build and writing
+included for both), after one untimed warm-up render each. Settings are unbiased and equal:
+Cycles on the CPU with adaptive sampling, denoising, clamping and the light threshold off, box
+filter 1 px, every bounce limit = --bounces, light tree on and off (the better one is compared);
+Ember with its defaults (MIS, Sobol, Russian roulette). Threads: --threads for both.
+
+Error: relMSE = mean(((x - r)^2 - var_r) / (r^2 + 1e-2)) against one converged Cycles reference
+(--reference-spp samples in --reference-parts independent renders, whose spread gives var_r),
+so a bias of either engine counts as error. time x relMSE is constant for an unbiased renderer,
+so (t relMSE)_Ember / (t relMSE)_Cycles is the ratio of their times to any equal error.
+
+Kernel speed: one Ember kernel render of each scene records every ray query; the same queries
+replayed through raw Embree on the same threads give the ray-casting share of the kernel's time.
+
+The report (README.md and results.json) goes to --out; references are cached under
+.cache/ember-bench/ keyed by scene, resolution, settings and the bpy version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from ember.benchmarks.convergence import CACHE, REPO, Reference, relative_mse
+from ember.benchmarks.cycles_compare import configure_cycles, configure_ember, render_exr
+from ember.examples import cornell_box
+from ember.kernel import Renderer, RenderSettings, scenes
+
+SCENES = {
+    "cornell_large": lambda res: scenes.cornell_box("large", res),
+    "cornell_small": lambda res: scenes.cornell_box("small", res),
+    "emissive_room": lambda res: scenes.emissive_room(res),
+}
+TITLES = {
+    "cornell_large": "Cornell box, ceiling-sized light",
+    "cornell_small": "Cornell box, four small cube lights",
+    "emissive_room": "closed emissive room with a diffuse sphere",
+}
+
+
+def save_blend(name: str, res: int, path: Path) -> Path:
+    cornell_box.build_kernel_scene(SCENES[name](res))
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+    return path
+
+
+def open_blend(path: Path):
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    return bpy.context.scene
+
+
+def cycles_reference(name: str, blend: Path, args, work: Path) -> Reference:
+    """args.reference_spp samples in args.reference_parts renders: mean and variance of the mean."""
+    parts = args.reference_parts
+    spp = args.reference_spp // parts
+    key = (
+        f"vs_cycles_{name}_{args.resolution}px_{spp * parts}spp_{parts}parts_"
+        f"{args.bounces}bounces_bpy{bpy.app.version_string.replace(' ', '')}"
+    )
+    path = CACHE / f"{key}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return Reference(z["mean"], z["var"], int(z["spp"]), float(z["seconds"]))
+    print(f"  reference {key}: rendering {parts} x {spp} spp ...", flush=True)
+    images, seconds = [], 0.0
+    for k in range(parts):
+        scene = open_blend(blend)
+        configure_cycles(scene, spp, 1000 + k, args.threads, args.bounces, light_tree=True)
+        img, dt, _ = render_exr(scene, work / f"ref_{name}_{k}")
+        images.append(img)
+        seconds += dt
+    stack = np.stack(images)
+    ref = Reference(stack.mean(0), stack.var(0, ddof=1) / parts, spp * parts, seconds)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, mean=ref.mean, var=ref.var, spp=ref.spp, seconds=ref.seconds)
+    print(f"  reference {key}: {seconds:.1f} s", flush=True)
+    return ref
+
+
+def timed_renders(engine: str, blend: Path, args, work: Path, ref: Reference, **kw) -> dict:
+    """Warm-up, then args.repeats timed renders at args.spp (seeds differ); the mean relMSE
+    and the fastest time (the machine is shared: the minimum is the least disturbed)."""
+    configure = configure_cycles if engine == "cycles" else configure_ember
+    scene = open_blend(blend)
+    configure(scene, 1, 0, args.threads, args.bounces, **kw)
+    render_exr(scene, work / f"warmup_{engine}")
+    runs = []
+    for k in range(args.repeats):
+        scene = open_blend(blend)
+        configure(scene, args.spp, 17 + k, args.threads, args.bounces, **kw)
+        img, seconds, cpu = render_exr(scene, work / f"{engine}_{k}")
+        runs.append((seconds, cpu, relative_mse(img, ref)))
+    seconds, cpu, rel = (np.array(x) for x in zip(*runs, strict=True))
+    return {
+        "seconds": float(seconds.min()),
+        "seconds_all": seconds.tolist(),
+        "cpu_seconds": float(cpu.min()),
+        "rel_mse": float(rel.mean()),
+        "rel_rmse": float(np.sqrt(max(rel.mean(), 0.0))),
+        "work": float(seconds.min() * rel.mean()),
+    }
+
+
+def kernel_speed(name: str, args) -> dict:
+    """The kernel's rays/s and raw Embree's on the same recorded rays, args.threads each."""
+    scene = SCENES[name](args.resolution)
+    settings = RenderSettings(samples=args.kernel_spp, threads=args.threads,
+                              max_bounces=args.bounces)  # fmt: skip
+    timed = Renderer(scene, settings)
+    for _ in timed.passes():
+        pass
+    st = timed.film.stats
+    recorded = Renderer(scene, settings)
+    records: list = []
+    recorded.prepared.accel.recorder = records
+    for _ in recorded.passes():
+        pass
+    accel = recorded.prepared.accel
+    n_rays = sum(r[1].shape[0] for r in records)
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(args.threads) as pool:
+        list(pool.map(lambda r: accel.replay(*r), records))
+    raw = time.perf_counter() - t0
+    return {
+        "kernel_seconds": st["seconds"],
+        "samples_per_second": st["samples_per_second"],
+        "rays_per_second": st["rays_per_second"],
+        "rays_per_sample": st["rays_total"] / st["samples"],
+        "embree_rays_per_second": n_rays / raw,
+        "embree_share": raw / st["seconds"],
+    }
+
+
+def run_scene(name: str, args, work: Path) -> dict:
+    blend = save_blend(name, args.resolution, work / f"{name}.blend")
+    ref = cycles_reference(name, blend, args, work)
+    out = {"reference_spp": ref.spp, "reference_seconds": ref.seconds}
+    out["cycles_tree"] = timed_renders("cycles", blend, args, work, ref, light_tree=True)
+    out["cycles_no_tree"] = timed_renders("cycles", blend, args, work, ref, light_tree=False)
+    out["ember"] = timed_renders("ember", blend, args, work, ref)
+    best = min(out["cycles_tree"]["work"], out["cycles_no_tree"]["work"])
+    out["time_to_equal_error_ratio"] = out["ember"]["work"] / best
+    cycles_best = min(("cycles_tree", "cycles_no_tree"), key=lambda k: out[k]["work"])
+    out["cycles_best"] = cycles_best
+    out["rel_rmse_ratio"] = out["ember"]["rel_rmse"] / out[cycles_best]["rel_rmse"]
+    out["kernel"] = kernel_speed(name, args)
+    print(
+        f"{name}: Ember {out['ember']['seconds']:.2f} s relRMSE {out['ember']['rel_rmse']:.4f}; "
+        f"Cycles ({cycles_best}) {out[cycles_best]['seconds']:.2f} s relRMSE "
+        f"{out[cycles_best]['rel_rmse']:.4f}; time to equal error "
+        f"{out['time_to_equal_error_ratio']:.2f}x Cycles'; kernel "
+        f"{out['kernel']['rays_per_second'] / 1e6:.2f} M rays/s = "
+        f"{out['kernel']['embree_share']:.0%} of raw Embree",
+        flush=True,
+    )
+    return out
+
+
+def write_report(results: dict, args, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    lines = [
+        "# Ember beside Cycles",
+        "",
+        f"Generated by `{results['command']}` on {results['date']} ({results['machine']}), "
+        f"commit {results['commit']}, bpy {results['bpy']}. {args.resolution}x{args.resolution}, "
+        f"{args.spp} spp, {args.bounces} bounces, {args.threads} threads, fastest of "
+        f"{args.repeats} renders each; errors against a {args.reference_spp}-spp Cycles "
+        "reference. Lower is better everywhere but in the last column.",
+        "",
+        "| scene | Ember s | Ember relRMSE | Cycles s | Cycles relRMSE | relRMSE ratio | "
+        "time to equal error / Cycles' | kernel M rays/s | share of raw Embree |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, r in results["scenes"].items():
+        e, c, k = r["ember"], r[r["cycles_best"]], r["kernel"]
+        tree = "tree" if r["cycles_best"] == "cycles_tree" else "no tree"
+        lines.append(
+            f"| {TITLES[name]} | {e['seconds']:.2f} | {e['rel_rmse']:.4f} | "
+            f"{c['seconds']:.2f} ({tree}) | {c['rel_rmse']:.4f} | {r['rel_rmse_ratio']:.2f} | "
+            f"**{r['time_to_equal_error_ratio']:.2f}x** | {k['rays_per_second'] / 1e6:.2f} | "
+            f"{k['embree_share']:.0%} |"
+        )
+    lines += [
+        "",
+        "Cycles with and without its light tree (seconds, relRMSE):",
+        "",
+        "| scene | light tree on | light tree off |",
+        "| --- | --- | --- |",
+    ]
+    for name, r in results["scenes"].items():
+        a, b = r["cycles_tree"], r["cycles_no_tree"]
+        lines.append(
+            f"| {TITLES[name]} | {a['seconds']:.2f} s, {a['rel_rmse']:.4f} | "
+            f"{b['seconds']:.2f} s, {b['rel_rmse']:.4f} |"
+        )
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--resolution", type=int, default=256)
+    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--bounces", type=int, default=64)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--reference-spp", type=int, default=4096)
+    ap.add_argument("--reference-parts", type=int, default=8)
+    ap.add_argument("--kernel-spp", type=int, default=16)
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "vs_cycles")
+    ap.add_argument("--quick", action="store_true", help="64 px, 1024-spp reference: a smoke run")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.resolution, args.reference_spp, args.repeats = 64, 1024, 1
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    work = CACHE / "vs_cycles"
+    work.mkdir(parents=True, exist_ok=True)
+    commit = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    results = {
+        "command": "./ember python benchmarks/vs_cycles.py " + " ".join(sys.argv[1:]),
+        "date": time.strftime("%Y-%m-%d"),
+        "machine": f"{platform.machine()}, {platform.python_version()}",
+        "commit": commit,
+        "bpy": bpy.app.version_string,
+        "scenes": {name: run_scene(name, args, work) for name in args.scenes.split(",")},
+    }
+    write_report(results, args, args.out)
+    print(f"wrote {args.out / 'README.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
