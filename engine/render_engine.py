@@ -40,8 +40,16 @@ class EmberRenderEngine(bpy.types.RenderEngine):
         result.register_passes(self, scene, renderlayer)
 
     def warn_once(self, message: str) -> None:
-        if message not in self.reported_warnings:
-            self.reported_warnings.add(message)
+        """One warning per distinct message and render. In the UI it goes to the status bar
+        and the Info log through report(). In background mode (`blender -b`, the bpy module)
+        Blender prints an engine's reports only when the render operator returns, after its
+        "Saved:" line, so it is printed now instead, in the same "Warning: " form."""
+        if message in self.reported_warnings:
+            return
+        self.reported_warnings.add(message)
+        if bpy.app.background:
+            print(f"Warning: {message}", flush=True)
+        else:
             self.report({"WARNING"}, message)
 
 

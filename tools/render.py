@@ -8,18 +8,27 @@ Registers the add-on from this checkout, opens the file and renders each frame t
 Blender's rules: `//` is the .blend's folder, `#`s become the zero-padded frame number (four
 digits appended when there are none) and the format's extension is added. Frame, output path
 and format come from the file unless given. Ctrl-C keeps the samples traced so far, writes that
-frame and stops (exit status 130); a render error exits with status 1.
+frame and stops (exit status 130); a render error exits with status 1. A mistake the user can
+fix (a missing or unreadable .blend, an unknown scene, engine or format, an empty frame range,
+an output path that cannot be written) is one line on stderr, checked before anything renders,
+and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
+import re
 import sys
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-EXIT_RENDER_ERROR, EXIT_CANCELLED = 1, 130
+EXIT_RENDER_ERROR, EXIT_USAGE, EXIT_CANCELLED = 1, 2, 130
+
+
+class UsageError(Exception):
+    """A mistake in the command line or the file, said in one line (exit status 2)."""
 
 
 def import_checkout():
@@ -40,17 +49,30 @@ def import_checkout():
         return module
 
 
+def set_enum(data, name: str, value: str, what: str, also: tuple[str, ...] = ()) -> None:
+    """data.name = value, or a UsageError listing the accepted values. They are read from
+    Blender's TypeError, which knows the dynamic items (registered engines) that the
+    property's static enum_items lack."""
+    try:
+        setattr(data, name, value)
+    except TypeError as exc:
+        found = re.search(r"not found in \((.*)\)", str(exc))
+        accepted = found.group(1).replace("'", "") if found else "see Blender's list"
+        accepted = ", ".join([accepted, *also])
+        raise UsageError(f"unknown {what} {value!r} (one of: {accepted})") from None
+
+
 def set_file_format(image_settings, file_format: str) -> None:
     """Blender's `-F`. Blender 5 selects multilayer EXR and video through media_type; before
     that they were file formats like the others."""
     media = {"OPEN_EXR_MULTILAYER": "MULTI_LAYER_IMAGE", "FFMPEG": "VIDEO"}
     if not hasattr(image_settings, "media_type"):
-        image_settings.file_format = file_format
+        set_enum(image_settings, "file_format", file_format, "format (-F)")
     elif file_format in media:
         image_settings.media_type = media[file_format]
     else:
         image_settings.media_type = "IMAGE"
-        image_settings.file_format = file_format
+        set_enum(image_settings, "file_format", file_format, "format (-F)", tuple(media))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -72,19 +94,94 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def frames_to_render(scene, args: argparse.Namespace) -> list[int]:
     """-f N: [N]; -a: the range (with -s/-e/-j); neither: the file's current frame."""
-    if args.render_anim:
-        start = scene.frame_start if args.frame_start is None else args.frame_start
-        end = scene.frame_end if args.frame_end is None else args.frame_end
-        step = scene.frame_step if args.frame_jump is None else args.frame_jump
-        return list(range(start, end + 1, max(step, 1)))
-    return [scene.frame_current if args.render_frame is None else args.render_frame]
+    if not args.render_anim:
+        return [scene.frame_current if args.render_frame is None else args.render_frame]
+    start = scene.frame_start if args.frame_start is None else args.frame_start
+    end = scene.frame_end if args.frame_end is None else args.frame_end
+    step = scene.frame_step if args.frame_jump is None else args.frame_jump
+    if step < 1:
+        raise UsageError(f"frame step {step} must be 1 or more (-j)")
+    if start > end:
+        raise UsageError(f"no frames to render: start frame {start} is after end frame {end}")
+    return list(range(start, end + 1, step))
+
+
+def blender_error(exc: Exception) -> str:
+    """Blender's RuntimeError text in one line: its reports, each "Error: ...", joined."""
+    lines = [line.strip().removeprefix("Error: ") for line in str(exc).splitlines()]
+    return "; ".join(line for line in lines if line)
+
+
+def open_blend(bpy, path: Path) -> None:
+    """Open the .blend, or a UsageError saying why not (Blender raises RuntimeError with its
+    own "Error: ..." text)."""
+    if not path.is_file():
+        reason = "it is a folder" if path.is_dir() else "no such file"
+        raise UsageError(f"cannot open {path}: {reason}")
+    try:
+        bpy.ops.wm.open_mainfile(filepath=str(path.resolve()))
+    except RuntimeError as exc:
+        raise UsageError(f"cannot open {path}: {blender_error(exc)}") from None
+
+
+def choose_scene(bpy, name: str | None):
+    """-S NAME, or the file's active scene."""
+    if name is None:
+        return bpy.context.scene
+    scene = bpy.data.scenes.get(name)
+    if scene is None:
+        names = ", ".join(repr(s.name) for s in bpy.data.scenes)
+        raise UsageError(f"no scene {name!r} in the file (its scenes: {names})")
+    return scene
+
+
+def output_path(bpy, scene, frame: int) -> Path:
+    """Where Blender writes `frame`: the output path with // and # resolved, extension added."""
+    return Path(bpy.path.abspath(scene.render.frame_path(frame=frame)))
+
+
+def check_writable(path: Path) -> None:
+    """Fail before rendering, not after (Blender renders the whole frame, then says it cannot
+    save it). Creates the folder, as Blender would when saving."""
+    for folder in path.parents:
+        if folder.exists() and not folder.is_dir():
+            raise UsageError(f"cannot write {path}: {folder} is a file, not a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise UsageError(f"cannot write {path}: {reason} ({exc.filename})") from None
+    if path.is_dir():
+        raise UsageError(f"cannot write {path}: it is a folder")
+    writable = os.access(path, os.W_OK) if path.exists() else os.access(path.parent, os.W_OK)
+    if not writable:
+        raise UsageError(f"cannot write {path}: permission denied")
 
 
 def render_frame(bpy, scene, frame: int) -> Path:
     """Render and write one frame as Blender's animation renderer does; return its path."""
     scene.frame_start = scene.frame_end = frame
     bpy.ops.render.render(animation=True, scene=scene.name)
-    return Path(bpy.path.abspath(scene.render.frame_path(frame=frame)))
+    return output_path(bpy, scene, frame)
+
+
+def prepare(bpy, args: argparse.Namespace):
+    """Open the file and apply the options: (scene, frames), or a UsageError."""
+    if args.samples is not None and args.samples < 1:
+        raise UsageError(f"--samples {args.samples} must be 1 or more")
+    open_blend(bpy, args.blend)
+    scene = choose_scene(bpy, args.scene)
+    set_enum(scene.render, "engine", args.engine, "render engine (-E)")
+    if args.render_output is not None:
+        scene.render.filepath = args.render_output
+    if args.render_format is not None:
+        set_file_format(scene.render.image_settings, args.render_format)
+    if args.samples is not None and hasattr(scene, "ember"):
+        scene.ember.samples = args.samples
+    frames = frames_to_render(scene, args)
+    for frame in frames:
+        check_writable(output_path(bpy, scene, frame))
+    return scene, frames
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,20 +193,16 @@ def main(argv: list[str] | None = None) -> int:
         ember.register()
     from ember.engine import final
 
-    bpy.ops.wm.open_mainfile(filepath=str(args.blend.resolve()))
-    scene = bpy.data.scenes[args.scene] if args.scene else bpy.context.scene
-    scene.render.engine = args.engine
-    if args.render_output is not None:
-        scene.render.filepath = args.render_output
-    if args.render_format is not None:
-        set_file_format(scene.render.image_settings, args.render_format)
-    if args.samples is not None:
-        scene.ember.samples = args.samples
-    for frame in frames_to_render(scene, args):
+    try:
+        scene, frames = prepare(bpy, args)
+    except UsageError as exc:
+        print(f"render: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    for frame in frames:
         try:
             path = render_frame(bpy, scene, frame)
         except RuntimeError as exc:  # an engine error reported through self.report
-            print(f"render: frame {frame} failed: {exc}", file=sys.stderr)
+            print(f"render: frame {frame} failed: {blender_error(exc)}", file=sys.stderr)
             return EXIT_RENDER_ERROR
         print(f"render: frame {frame} -> {path}", flush=True)
         if final.last_stats.get("cancelled"):

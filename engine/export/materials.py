@@ -229,7 +229,7 @@ def evaluate_material(material) -> tuple[int, np.ndarray, np.ndarray, list[str]]
         output = material.node_tree.get_output_node("CYCLES")
         surface = None if output is None else output.inputs["Surface"]
         if surface is None or active_link(surface) is None:
-            ev.note("no surface shader connected: renders black, as in Cycles")
+            ev.note(_no_surface_note(output))
             closure = Closure()
         else:
             closure = ev.surface(surface)
@@ -239,6 +239,19 @@ def evaluate_material(material) -> tuple[int, np.ndarray, np.ndarray, list[str]]
         ev.note("non-finite emission set to black")
         emission = np.where(np.isfinite(emission), emission, 0.0)
     return kind, albedo, emission, ev.notes
+
+
+def _no_surface_note(output) -> str:
+    """What a material without a surface shader looks like in Ember, and in Cycles: black
+    either way, unless a volume shader is connected; Cycles then makes the surface
+    transparent and renders the volume (checked with bpy 5.3), which Ember does not model."""
+    volume = None if output is None else output.inputs.get("Volume")
+    if volume is not None and active_link(volume) is not None:
+        return (
+            "volume shaders are not modelled: renders as an opaque black surface "
+            "(Cycles renders the volume behind a transparent surface)"
+        )
+    return "no surface shader connected: renders black, as in Cycles"
 
 
 def _single_lobe(closure: Closure, ev: NodeEvaluator) -> tuple[int, np.ndarray]:

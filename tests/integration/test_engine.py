@@ -201,6 +201,37 @@ def test_unsupported_node_warns_once_over_view_layers(ember_engine, capfd) -> No
     assert "glass" in warnings[0].lower() or "Glass" in warnings[0], warnings
 
 
+WARNING_ORDER_SCRIPT = textwrap.dedent(
+    """
+    import bpy, ember
+    from ember.examples import cornell_box
+    ember.register()
+    scene = cornell_box.build(resolution=8, samples=1)
+    tree = bpy.data.materials["white"].node_tree
+    glass = tree.nodes.new("ShaderNodeBsdfGlass")
+    tree.links.new(glass.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
+    scene.render.filepath = {path!r}
+    bpy.ops.render.render(write_still=True)
+    """
+)
+
+
+def test_warnings_are_printed_before_blenders_saved_line(tmp_path) -> None:
+    """Blender prints an engine's reports when the render operator returns, after "Saved:";
+    Ember prints its warnings while rendering, so a log reads in order. A fresh process:
+    Blender's own lines go to the file descriptor, not through pytest's capture."""
+    script = WARNING_ORDER_SCRIPT.format(path=str(tmp_path / "out"))
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    warned = [i for i, line in enumerate(lines) if line.startswith("Warning: Ember:")]
+    saved = [i for i, line in enumerate(lines) if "Saved:" in line]
+    assert len(warned) == 1 and "Glass BSDF" in lines[warned[0]], lines
+    assert len(saved) == 1 and warned[0] < saved[0], lines
+
+
 # ---- panels --------------------------------------------------------------------------------
 class RecordingLayout:
     """Stands in for UILayout (none exists without a window): records every prop() drawn and

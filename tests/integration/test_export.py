@@ -356,6 +356,27 @@ def test_unsupported_nodes_give_one_warning_per_problem(scene):
     assert np.allclose(m.albedo[m.names.index("Glass")], 1.0)  # Glass BSDF's white colour
 
 
+def test_materials_without_a_surface_say_what_cycles_does(scene):
+    """Black both in Ember and in Cycles without any shader; with a volume shader only, Cycles
+    renders the volume behind a transparent surface (checked with bpy 5.3), Ember an opaque
+    black surface: the warning must not claim Cycles agrees."""
+    empty, _ = sb._material("Empty")
+    fog, out = sb._material("Fog")
+    volume = fog.node_tree.nodes.new("ShaderNodeVolumePrincipled")
+    fog.node_tree.links.new(volume.outputs[0], out.inputs["Volume"])
+    cube("empty", material=empty)
+    cube("fog", material=fog).location = (3, 0, 0)
+    sb.camera(scene)
+    sb.set_world(scene, (1.0, 1.0, 1.0))
+    warnings = export().warnings
+    assert "Material 'Empty': no surface shader connected: renders black, as in Cycles" in (
+        w.removesuffix(" (object 'empty')") for w in warnings
+    )
+    fog_lines = [w for w in warnings if w.startswith("Material 'Fog'")]
+    assert len(fog_lines) == 1 and "volume" in fog_lines[0], warnings
+    assert "as in Cycles" not in fog_lines[0] and "Cycles renders the volume" in fog_lines[0]
+
+
 def test_principled_mix_and_mirror_materials(scene):
     cases = {
         "plastic": sb.node_material(

@@ -21,6 +21,7 @@ from render_bpy import load_pixels  # noqa: E402
 
 from ember.examples import cornell_box  # noqa: E402
 from ember.kernel import RenderSettings, render, scenes  # noqa: E402
+from ember.tools import render as headless  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 RENDER = REPO_ROOT / "tools" / "render.py"
@@ -90,6 +91,61 @@ def test_render_error_exits_with_status_1(tmp_path: Path) -> None:
     out = run(str(RENDER), str(path), "-f", "1", "-o", str(tmp_path / "x"))
     assert out.returncode == 1, out.stdout + out.stderr
     assert "clip range" in out.stderr
+
+
+def test_a_missing_blend_is_one_line_not_a_traceback(tmp_path: Path) -> None:
+    missing = tmp_path / "nothing.blend"
+    out = run(str(RENDER), str(missing), "-f", "1")
+    assert out.returncode == headless.EXIT_USAGE, out.stdout + out.stderr
+    assert out.stderr.splitlines() == [f"render: cannot open {missing}: no such file"]
+
+
+@pytest.fixture
+def user_error(blend: Path, scene, capsys, monkeypatch):
+    """Runs the command in this process and returns its one line on stderr. Every case must
+    stop before rendering (render_frame fails the test if reached); the `scene` fixture
+    restores a factory file afterwards."""
+
+    def never_render(*args):
+        raise AssertionError("rendered although the command line was wrong")
+
+    monkeypatch.setattr(headless, "render_frame", never_render)
+
+    def run_main(*args: str, file: Path = blend) -> str:
+        capsys.readouterr()
+        status = headless.main([str(file), *args])
+        err = capsys.readouterr().err.splitlines()
+        assert status == headless.EXIT_USAGE and len(err) == 1, (status, err)
+        assert err[0].startswith("render: ")
+        return err[0]
+
+    return run_main
+
+
+def test_bad_frame_range_is_one_line(user_error) -> None:
+    line = user_error("-a", "-s", "10", "-e", "5")
+    assert line == "render: no frames to render: start frame 10 is after end frame 5"
+    assert "frame step 0 must be 1 or more (-j)" in user_error("-a", "-j", "0")
+
+
+def test_unwritable_output_is_found_before_rendering(user_error, tmp_path: Path) -> None:
+    (tmp_path / "a_file").write_text("")
+    line = user_error("-f", "1", "-o", str(tmp_path / "a_file" / "frame_"))
+    assert line.endswith(f"{tmp_path / 'a_file'} is a file, not a folder"), line
+    (tmp_path / "frame_0001.png").mkdir()
+    line = user_error("-f", "1", "-o", str(tmp_path / "frame_"), "-F", "PNG")
+    assert line.endswith("frame_0001.png: it is a folder"), line
+
+
+def test_unknown_scene_engine_format_and_samples_are_one_line(user_error, tmp_path: Path) -> None:
+    assert user_error("-S", "Nope").endswith("no scene 'Nope' in the file (its scenes: 'Scene')")
+    engines = user_error("-E", "NOPE")
+    assert "unknown render engine (-E) 'NOPE'" in engines and "EMBER" in engines
+    assert "OPEN_EXR_MULTILAYER" in user_error("-F", "NOPE")
+    assert user_error("--samples", "0").endswith("--samples 0 must be 1 or more")
+    text = tmp_path / "notes.blend"
+    text.write_text("not a blend file")
+    assert user_error("-f", "1", file=text).startswith(f"render: cannot open {text}: ")
 
 
 def test_ember_render_default_writes_the_png(tmp_path: Path) -> None:
