@@ -1,7 +1,8 @@
 """Test-suite setup shared by every test folder.
 
 Keeps pytest from importing the repository root as a package, makes a CI run that passed no test
-fail, and sets the Hypothesis profiles (no deadline: timings on a 2-core CI machine are noise).
+fail, fails a `./ember test` run whose ruff check failed, and sets the Hypothesis profiles (no
+deadline: timings on a 2-core CI machine are noise).
 """
 
 from __future__ import annotations
@@ -60,7 +61,27 @@ class _RequirePassingTests:
             )
 
 
+class _RuffFailed:
+    """`./ember test` runs ruff, then replaces itself with pytest (so that a signal sent to the
+    launcher reaches pytest), passing ruff's exit status in EMBER_RUFF_STATUS: a run whose lint
+    failed fails, even when every test passed."""
+
+    def __init__(self, status: str) -> None:
+        self.status = status
+
+    def pytest_sessionfinish(self, session: pytest.Session, exitstatus: int) -> None:
+        if exitstatus == pytest.ExitCode.OK:
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+    def pytest_terminal_summary(self, terminalreporter) -> None:
+        terminalreporter.write_line(
+            f"ruff check failed (exit {self.status}), failing the run", red=True
+        )
+
+
 def pytest_configure(config: pytest.Config) -> None:
     config.pluginmanager.register(_RepoRootIsAPlainDir(), "ember-repo-root-is-a-plain-dir")
+    if os.environ.get("EMBER_RUFF_STATUS", "0") != "0":
+        config.pluginmanager.register(_RuffFailed(os.environ["EMBER_RUFF_STATUS"]), "ember-ruff")
     if os.environ.get("EMBER_REQUIRE_PASSING_TESTS") == "1":
         config.pluginmanager.register(_RequirePassingTests(), "ember-require-passing-tests")
