@@ -66,8 +66,8 @@ def configure_ember(scene, spp: int, seed: int, threads: int) -> None:
     scene.render.engine = "EMBER"
     e = scene.ember
     e.samples, e.seed, e.use_animated_seed = spp, seed, False
-    e.threads, e.max_bounces, e.time_limit = threads, MAX_BOUNCES, 0.0
-    _common(scene, threads)
+    e.max_bounces, e.time_limit = MAX_BOUNCES, 0.0
+    _common(scene, threads)  # Blender's render threads, which Ember and Cycles both use
 
 
 def _common(scene, threads: int) -> None:

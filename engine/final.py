@@ -73,7 +73,7 @@ def render(engine, depsgraph) -> None:
     except KeyboardInterrupt:
         # During export: nothing traced, nothing to keep; the result stays black.
         wall = time.perf_counter() - t0
-        Status(engine, render_settings(scene.ember)).finish(Film(h, w), True, 0.0, wall)
+        Status(engine, render_settings(scene)).finish(Film(h, w), True, 0.0, wall)
     except SceneError as exc:
         engine.report({"ERROR"}, f"Ember: {exc}")
     except Exception as exc:  # noqa: BLE001 - Blender would print and swallow it
@@ -86,7 +86,7 @@ def render(engine, depsgraph) -> None:
 def _render_into(engine, depsgraph, result, border, t0: float) -> None:
     scene = depsgraph.scene_eval
     last_stats.clear()
-    settings = render_settings(scene.ember, scene.frame_current)
+    settings = render_settings(scene, scene.frame_current)
     if cancel_requested(engine):
         # Cancelled during an earlier view layer: this one stays black. (np.zeros only reserves
         # the film's memory, so an empty film for the figures costs nothing.)

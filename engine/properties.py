@@ -8,8 +8,6 @@ RenderSettings; it is the only place that knows both sides.
 
 from __future__ import annotations
 
-import os
-
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
@@ -175,16 +173,6 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         soft_min=1.0,
         soft_max=4.0,
     )
-    threads: IntProperty(
-        name="Threads",
-        description=(
-            "Worker threads tracing batches (0 = one per CPU core). More threads render faster "
-            "until the cores are busy; each in-flight batch holds its own memory"
-        ),
-        default=0,
-        min=0,
-        max=1024,
-    )
     batch_size: IntProperty(
         name="Batch Size",
         description=(
@@ -224,9 +212,17 @@ class EmberViewLayerSettings(bpy.types.PropertyGroup):
     )
 
 
-def render_settings(props: EmberSceneSettings, frame: int = 0) -> RenderSettings:
+def render_threads(render) -> int:
+    """Blender's own render threads (Render Properties > Performance > Threads), which
+    `blender -t N` sets: `render.threads` is the fixed count in FIXED mode and the detected
+    (or -t) count in AUTO mode."""
+    return max(1, int(render.threads))
+
+
+def render_settings(scene, frame: int = 0) -> RenderSettings:
     """The kernel's RenderSettings for `scene.ember` at `frame` (the frame only moves the seed,
-    and only with use_animated_seed)."""
+    and only with use_animated_seed), with Blender's render threads."""
+    props = scene.ember
     seed = props.seed + (frame if props.use_animated_seed else 0)
     return RenderSettings(
         samples=props.samples,
@@ -237,11 +233,32 @@ def render_settings(props: EmberSceneSettings, frame: int = 0) -> RenderSettings
         seed=max(seed, 0),
         russian_roulette=props.use_russian_roulette,
         batch_size=props.batch_size,
-        threads=props.threads or os.cpu_count() or 1,
+        threads=render_threads(scene.render),
         time_limit=props.time_limit,
         noise_target=props.noise_target,
         adaptive_min_samples=props.adaptive_min_samples,
     )
+
+
+@bpy.app.handlers.persistent
+def move_legacy_threads(*args) -> None:
+    """Files saved before Ember used Blender's render threads keep Ember's old Threads value
+    (0 = all cores) in scene.ember; the setting is gone, so the value is moved once, on load:
+    a fixed count becomes Blender's fixed thread count, unless the file already fixed Blender's
+    own. A load_post handler, so nothing changes while rendering."""
+    for scene in bpy.data.scenes:
+        group = scene.ember  # its stored values include those no property defines any more
+        if "threads" not in group.keys():
+            continue
+        threads = int(group["threads"])
+        del group["threads"]
+        if threads > 0 and scene.render.threads_mode == "AUTO":
+            scene.render.threads_mode, scene.render.threads = "FIXED", threads
+            print(
+                f"Ember: scene '{scene.name}': Ember's own Threads ({threads}) is now Blender's "
+                "Performance > Threads (fixed)",
+                flush=True,
+            )
 
 
 CLASSES = (EmberSceneSettings, EmberViewLayerSettings)
@@ -252,9 +269,12 @@ def register() -> None:
         bpy.utils.register_class(cls)
     bpy.types.Scene.ember = PointerProperty(type=EmberSceneSettings, name="Ember")
     bpy.types.ViewLayer.ember = PointerProperty(type=EmberViewLayerSettings, name="Ember")
+    bpy.app.handlers.load_post.append(move_legacy_threads)
 
 
 def unregister() -> None:
+    if move_legacy_threads in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(move_legacy_threads)
     del bpy.types.ViewLayer.ember
     del bpy.types.Scene.ember
     for cls in reversed(CLASSES):

@@ -105,13 +105,37 @@ class EMBER_RENDER_PT_performance(EmberPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context) -> None:
+        pass  # everything is in the sub-panels, as in Cycles
+
+
+class EMBER_RENDER_PT_performance_threads(EmberPanel, bpy.types.Panel):
+    """Blender's own render threads, drawn as Cycles' Performance > Threads panel draws them
+    (Blender has no engine-independent panel for them: only Cycles' own draws them)."""
+
+    bl_label = "Threads"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+
+    def draw(self, context) -> None:
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
-        props = context.scene.ember
-        col = layout.column(align=True)
-        col.prop(props, "threads")
-        col.prop(props, "batch_size")
+        render = context.scene.render
+        col = layout.column()
+        col.prop(render, "threads_mode")
+        sub = col.column(align=True)
+        sub.enabled = render.threads_mode == "FIXED"
+        sub.prop(render, "threads")
+
+
+class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
+    bl_label = "Memory"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+
+    def draw(self, context) -> None:
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(context.scene.ember, "batch_size")
 
 
 class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
@@ -135,6 +159,8 @@ CLASSES = (
     EMBER_RENDER_PT_light_paths,
     EMBER_RENDER_PT_film,
     EMBER_RENDER_PT_performance,
+    EMBER_RENDER_PT_performance_threads,
+    EMBER_RENDER_PT_performance_memory,
     EMBER_VIEW_LAYER_PT_passes,
 )
 

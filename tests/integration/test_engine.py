@@ -88,9 +88,10 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
     props = ember_engine.ember
     props.samples, props.max_bounces, props.strategy, props.heuristic = 5, 3, "NEE", "BALANCE"
     props.beta, props.seed, props.use_russian_roulette = 3.0, 7, False
-    props.threads, props.batch_size, props.time_limit = 3, 4096, 2.5
+    props.batch_size, props.time_limit = 4096, 2.5
+    ember_engine.render.threads_mode, ember_engine.render.threads = "FIXED", 3
     props.noise_target, props.adaptive_min_samples = 0.03125, 12  # float32-exact
-    st = properties.render_settings(props, frame=10)
+    st = properties.render_settings(ember_engine, frame=10)
     assert st == RenderSettings(
         samples=5,
         max_bounces=3,
@@ -106,9 +107,34 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
         adaptive_min_samples=12,
     )
     props.use_animated_seed = True
-    assert properties.render_settings(props, frame=10).seed == 17
-    props.threads = 0
-    assert properties.render_settings(props).threads >= 1  # 0 = one per core
+    assert properties.render_settings(ember_engine, frame=10).seed == 17
+    ember_engine.render.threads_mode = "AUTO"  # what `blender -t 0` and new files use
+    assert properties.render_settings(ember_engine).threads == ember_engine.render.threads >= 1
+
+
+@pytest.mark.parametrize(
+    "legacy, mode_before, expected",
+    [(3, "AUTO", ("FIXED", 3)), (0, "AUTO", ("AUTO", None)), (3, "FIXED", ("FIXED", 5))],
+)
+def test_files_with_embers_old_threads_setting_load_and_keep_it(
+    ember_engine, tmp_path, legacy, mode_before, expected
+) -> None:
+    """Ember's own Threads (0 = all cores) was replaced by Blender's render threads. A file
+    saved with it still loads; a fixed count moves to Blender's setting once, unless the file
+    already fixed Blender's own (5 here), and the stale value is dropped."""
+    ember_engine.render.threads_mode, ember_engine.render.threads = mode_before, 5
+    ember_engine.ember["threads"] = legacy  # what the removed IntProperty stored
+    path = tmp_path / "old.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    scene = bpy.context.scene
+    assert "threads" not in scene.ember.keys()
+    mode, threads = expected
+    assert scene.render.threads_mode == mode
+    if threads is not None:
+        assert scene.render.threads == threads
+    assert properties.render_settings(scene).threads == scene.render.threads
 
 
 # ---- F12 -----------------------------------------------------------------------------------
@@ -265,5 +291,6 @@ def test_ember_panels_draw_existing_properties(ember_engine) -> None:
     names |= set(properties.EmberViewLayerSettings.__annotations__)
     assert names <= set(drawn), names - set(drawn)  # every setting is reachable in the UI
     assert {"film_transparent", "use_pass_z", "use_pass_normal", "use_pass_noise"} <= set(drawn)
+    assert {"threads_mode", "threads"} <= set(drawn)  # Blender's own, in Performance > Threads
     context.engine = "CYCLES"
     assert not any(panel_class.poll(context) for panel_class in ui.CLASSES)

@@ -39,7 +39,8 @@ def assert_unbiased_partial(image, size: int, spp_partial: float, spp_full: int)
 def test_test_break_keeps_the_samples_traced(ember_engine, tmp_path, monkeypatch) -> None:
     size, spp, after = 32, 16, 4
     scene = cornell_box.build(resolution=size, samples=spp)
-    scene.ember.batch_size, scene.ember.threads = size * size, 1  # one batch = one sample/pixel
+    scene.ember.batch_size = size * size
+    scene.render.threads_mode, scene.render.threads = "FIXED", 1  # one batch = one sample/pixel
     calls = []
 
     def user_cancels_after_some_batches(engine) -> bool:

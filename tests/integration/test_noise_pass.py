@@ -199,7 +199,8 @@ def test_status_line_shows_the_noise_estimate(ember_engine, captured, monkeypatc
     monkeypatch.setattr(final.Status, "text", spy)
     size = 24
     scene = cornell_box.build(resolution=size, samples=8)
-    scene.ember.batch_size, scene.ember.threads = size * size, 1  # one sample per pixel each
+    scene.ember.batch_size = size * size
+    scene.render.threads_mode, scene.render.threads = "FIXED", 1  # one sample per pixel each
     bpy.ops.render.render()
     during = [(n, noise, t) for n, noise, t in texts[:-1]]
     assert all("noise" not in t for n, _, t in during if n < 2)
