@@ -1,9 +1,10 @@
 """Ember's settings on Blender datablocks: `scene.ember` (EmberSceneSettings) and
 `view_layer.ember` (EmberViewLayerSettings: Ember's own passes).
 
-One PropertyGroup per datablock, as Cycles does. Tooltips say what each setting trades: time
-against noise, or bias against speed. `render_settings()` maps them onto the kernel's
-RenderSettings; it is the only place that knows both sides.
+One PropertyGroup per datablock, as Cycles does. Tooltips say in a line or two what each setting
+trades (time against noise, or bias against speed); docs/settings.md says how and why.
+`render_settings()` maps them onto the kernel's RenderSettings; it is the only place that knows
+both sides.
 """
 
 from __future__ import annotations
@@ -13,42 +14,24 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 
 from ..kernel import RenderSettings
 
+# Tooltips are one or two short lines, as Cycles' are; docs/settings.md has the details.
 STRATEGIES = (
     (
         "MIS",
         "Multiple Importance",
-        "Combine light sampling and BSDF sampling with multiple importance sampling (Veach 1997, "
-        "ch. 9). Robust for small and large lights alike; each bounce costs one shadow ray more "
-        "than BSDF sampling",
+        "Light and BSDF sampling combined: robust under small and large lights",
     ),
-    (
-        "NEE",
-        "Light Sampling",
-        "Sample only the lights (next-event estimation). Low noise under small lights, but noisy "
-        "under large lights (such as a ceiling-sized panel). For comparison and measurement",
-    ),
+    ("NEE", "Light Sampling", "Sample only the lights: noisy under large lights. For comparison"),
     (
         "BSDF",
         "BSDF Sampling",
-        "Only follow BSDF rays and count the emitters they hit (point and sun lights are still "
-        "sampled: no ray can hit them). Cheapest per sample, very noisy under small lights. For "
-        "comparison and measurement",
+        "Follow only BSDF rays: very noisy under small lights. For comparison",
     ),
 )
 
 HEURISTICS = (
-    (
-        "POWER",
-        "Power",
-        "Power heuristic with exponent Beta (Veach's recommendation, Beta = 2): leans towards "
-        "whichever technique is locally better, usually the lower-noise choice",
-    ),
-    (
-        "BALANCE",
-        "Balance",
-        "Balance heuristic (the power heuristic with Beta = 1): weights proportional to each "
-        "technique's pdf. Provably never much worse than the best single technique",
-    ),
+    ("POWER", "Power", "Weights proportional to pdf to the power Beta (Veach's choice: 2)"),
+    ("BALANCE", "Balance", "Weights proportional to each technique's pdf (Power, Beta = 1)"),
 )
 
 
@@ -58,9 +41,8 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     samples: IntProperty(
         name="Samples",
         description=(
-            "Samples per pixel. Noise (standard error) falls as 1/sqrt(samples): four times the "
-            "samples halve the noise and take four times as long. With a Noise Target this is "
-            "the most any pixel gets"
+            "Samples per pixel; with a Noise Target, the most any pixel gets. Four times "
+            "the samples halve the noise"
         ),
         default=64,
         min=1,
@@ -68,12 +50,7 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     )
     time_limit: FloatProperty(
         name="Time Limit",
-        description=(
-            "Stop tracing after this many seconds even if samples remain (0 = no limit). The "
-            "stopped image is unbiased, only noisier; batches still tracing at the limit are "
-            "dropped, so the render ends within a fraction of a second of it (scene export and "
-            "preparation come before the clock starts)"
-        ),
+        description="Stop tracing after this many seconds, even if samples remain (0 = no limit)",
         default=0.0,
         min=0.0,
         soft_max=3600.0,
@@ -83,13 +60,8 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     noise_target: FloatProperty(
         name="Noise Target",
         description=(
-            "Stop when the image's estimated relative error (relative RMSE: noise divided by "
-            "brightness, over the whole image; 0.02 = 2%) reaches this (0 = off). Samples then "
-            "go adaptively where the noise is still high, and Samples becomes the per-pixel "
-            "maximum. Lower targets look cleaner and take longer: halving the target takes "
-            "about four times the samples. The status line shows the current estimate. The "
-            "image stays unbiased: a pixel's share is decided from its neighbours' samples, "
-            "never from its own"
+            "Stop when the image's estimated relative error reaches this (0.02 = 2%; 0 = "
+            "off). Samples then go where they lower the error most"
         ),
         default=0.0,
         min=0.0,
@@ -101,9 +73,8 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     adaptive_min_samples: IntProperty(
         name="Min Samples",
         description=(
-            "With a Noise Target: samples every pixel gets before the first adaptive decision "
-            "(at most Samples). More make the noise estimate that guides sampling more "
-            "reliable, so fewer noisy pixels are missed, but leave less to save on easy ones"
+            "With a Noise Target: samples every pixel gets before adaptive sampling "
+            "decides where the rest go"
         ),
         default=16,
         min=4,
@@ -112,9 +83,7 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     seed: IntProperty(
         name="Seed",
         description=(
-            "Seed of the random numbers. The same seed and settings give the same image whatever "
-            "the thread count or batch size; another seed gives another, equally valid noise "
-            "pattern"
+            "Seed of the random numbers: another seed gives another, equally valid noise pattern"
         ),
         default=0,
         min=0,
@@ -122,18 +91,15 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     use_animated_seed: BoolProperty(
         name="Animated Seed",
         description=(
-            "Add the frame number to the seed, so noise changes from frame to frame instead of "
-            "staying fixed on the image (better for animations that will be denoised or viewed "
-            "in motion)"
+            "Add the frame number to the seed, so the noise pattern changes from frame to frame"
         ),
         default=False,
     )
     max_bounces: IntProperty(
         name="Max Bounces",
         description=(
-            "Reflections after the first hit, counted as in Cycles (0 = direct light only). "
-            "Fewer bounces render faster but lose the indirect light beyond the limit, which "
-            "darkens the image (a bias, not noise)"
+            "Reflections after the first hit, counted as in Cycles (0 = direct light "
+            "only). Fewer: faster but darker"
         ),
         default=8,
         min=0,
@@ -143,15 +109,14 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     use_russian_roulette: BoolProperty(
         name="Russian Roulette",
         description=(
-            "End low-contribution paths at random after a few bounces and reweight the "
-            "survivors, so the mean is unchanged (unbiased). Each sample is cheaper, at the cost "
-            "of slightly more noise per sample"
+            "End dim paths at random and reweight the others: cheaper samples, the same "
+            "mean, a little more noise"
         ),
         default=True,
     )
     strategy: EnumProperty(
         name="Strategy",
-        description="How each bounce finds light",
+        description="How each bounce finds light (Multiple Importance is the robust choice)",
         items=STRATEGIES,
         default="MIS",
     )
@@ -163,10 +128,7 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     )
     beta: FloatProperty(
         name="Beta",
-        description=(
-            "Exponent of the power heuristic. 1 equals the balance heuristic; 2 is Veach's "
-            "choice; larger values approach picking the single best technique per sample"
-        ),
+        description="Exponent of the Power heuristic: 1 = Balance, 2 = Veach's choice",
         default=2.0,
         min=0.1,
         max=16.0,
@@ -176,10 +138,8 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     batch_size: IntProperty(
         name="Batch Size",
         description=(
-            "Paths traced together (about 1 kB of memory each, per thread). Larger batches "
-            "amortise per-batch overhead (adding a batch to the image costs about the same "
-            "whatever its size); smaller ones refresh the image sooner and use less memory. "
-            "Cancelling does not wait for a batch. The image does not depend on it"
+            "Paths traced together, about 1 kB each, per thread. Larger: less overhead; "
+            "smaller: sooner refresh, less memory"
         ),
         default=1 << 16,
         min=1024,
@@ -203,9 +163,7 @@ class EmberViewLayerSettings(bpy.types.PropertyGroup):
     use_pass_noise: BoolProperty(
         name="Noise",
         description=(
-            "Per-pixel standard error of the Combined colour (RGB, same units): how far each "
-            "pixel's value is likely to be from the converged image, one sigma. Shows where "
-            "the noise is; four times the samples halve it"
+            "Per-pixel standard error of Combined, in its units: where the image is still noisy"
         ),
         default=False,
         update=_update_render_passes,

@@ -33,6 +33,13 @@ EEVEE_PANELS = frozenset(
 )
 
 
+def split(layout):
+    """`layout` in Blender's property-split style, without animation dots (as Cycles' panels)."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout
+
+
 class EmberPanel:
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
@@ -48,9 +55,7 @@ class EMBER_RENDER_PT_sampling(EmberPanel, bpy.types.Panel):
     bl_label = "Sampling"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         props = context.scene.ember
         adaptive = props.noise_target > 0
         # As Cycles' Sampling panel: the noise target, its minimum, then the limits; with a
@@ -72,9 +77,7 @@ class EMBER_RENDER_PT_light_paths(EmberPanel, bpy.types.Panel):
     bl_label = "Light Paths"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         props = context.scene.ember
         col = layout.column()
         col.prop(props, "max_bounces")
@@ -94,9 +97,7 @@ class EMBER_RENDER_PT_film(EmberPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         layout.prop(context.scene.render, "film_transparent", text="Transparent")
 
 
@@ -116,9 +117,7 @@ class EMBER_RENDER_PT_performance_threads(EmberPanel, bpy.types.Panel):
     bl_parent_id = "EMBER_RENDER_PT_performance"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         render = context.scene.render
         col = layout.column()
         col.prop(render, "threads_mode")
@@ -132,9 +131,7 @@ class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
     bl_parent_id = "EMBER_RENDER_PT_performance"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         layout.prop(context.scene.ember, "batch_size")
 
 
@@ -143,9 +140,7 @@ class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
     bl_context = "view_layer"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         view_layer = context.view_layer
         col = layout.column(heading="Include", align=True)
         col.prop(view_layer, "use_pass_combined")

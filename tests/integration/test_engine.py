@@ -11,6 +11,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -256,6 +257,36 @@ def test_warnings_are_printed_before_blenders_saved_line(tmp_path) -> None:
     saved = [i for i, line in enumerate(lines) if "Saved:" in line]
     assert len(warned) == 1 and "Glass BSDF" in lines[warned[0]], lines
     assert len(saved) == 1 and warned[0] < saved[0], lines
+
+
+# ---- tooltips ------------------------------------------------------------------------------
+# Cycles' tooltips are a line or two; Blender wraps them at about 60-70 characters a line.
+TOOLTIP_MAX_CHARS = 130
+SETTINGS_DOC = Path(__file__).resolve().parents[2] / "docs" / "settings.md"
+
+
+def ember_properties():
+    """The RNA property of every setting Ember defines."""
+    for group in (properties.EmberSceneSettings, properties.EmberViewLayerSettings):
+        for prop in group.bl_rna.properties:
+            if prop.identifier not in ("rna_type", "name"):
+                yield prop
+
+
+def test_tooltips_are_short_and_every_setting_is_documented(ember_engine) -> None:
+    doc = SETTINGS_DOC.read_text()
+    for prop in ember_properties():
+        texts = [prop.description]
+        if prop.type == "ENUM":
+            texts += [item.description for item in prop.enum_items]
+        for text in texts:
+            assert text and len(text) <= TOOLTIP_MAX_CHARS, (prop.identifier, len(text), text)
+            assert text.count(". ") <= 1, (prop.identifier, text)  # at most two sentences
+        # The docs page names every setting, by its label and its Python name.
+        assert f"**{prop.name}** (`{prop.identifier}`" in doc, prop.identifier
+        if prop.type == "ENUM":
+            for item in prop.enum_items:
+                assert f"*{item.name}*" in doc, (prop.identifier, item.name)
 
 
 # ---- panels --------------------------------------------------------------------------------
