@@ -18,7 +18,7 @@ import traceback
 from ..kernel import Film, Renderer, RenderSettings, SceneError
 from .export import export_scene
 from .export.camera import border_crop
-from .properties import render_settings
+from .properties import preview_settings, render_settings
 from .result import ResultWriter
 
 # Statistics of the last render() (for tools and tests; the status line shows the same).
@@ -61,6 +61,27 @@ def result_size(border, width: int, height: int) -> tuple[int, int]:
         return width, height
 
 
+# Blender's preview scene (preview.blend) hides its floor from camera rays with this material
+# (alpha = 1 - Light Path's Is Camera Ray), so thumbnails show the object on a transparent
+# background. Ember models neither alpha nor ray types and would show an opaque floor filling
+# the thumbnail: previews leave it out (it then neither shades nor lights the object).
+PREVIEW_HIDDEN_MATERIAL = "FloorHidden"
+
+
+def is_hidden_preview_floor(obj) -> bool:
+    return any(
+        slot.material is not None and slot.material.name == PREVIEW_HIDDEN_MATERIAL
+        for slot in obj.material_slots
+    )
+
+
+def settings_for(engine, scene) -> RenderSettings:
+    """A preview thumbnail's fixed settings, or the scene's for a final render."""
+    if engine.is_preview:
+        return preview_settings(scene)
+    return render_settings(scene, scene.frame_current)
+
+
 def render(engine, depsgraph) -> None:
     """RenderEngine.render for one view layer: always ends with a merged result."""
     t0 = time.perf_counter()
@@ -73,7 +94,7 @@ def render(engine, depsgraph) -> None:
     except KeyboardInterrupt:
         # During export: nothing traced, nothing to keep; the result stays black.
         wall = time.perf_counter() - t0
-        Status(engine, render_settings(scene)).finish(Film(h, w), True, 0.0, wall)
+        Status(engine, settings_for(engine, scene)).finish(Film(h, w), True, 0.0, wall)
     except SceneError as exc:
         engine.report({"ERROR"}, f"Ember: {exc}")
     except Exception as exc:  # noqa: BLE001 - Blender would print and swallow it
@@ -86,7 +107,7 @@ def render(engine, depsgraph) -> None:
 def _render_into(engine, depsgraph, result, border, t0: float) -> None:
     scene = depsgraph.scene_eval
     last_stats.clear()
-    settings = render_settings(scene, scene.frame_current)
+    settings = settings_for(engine, scene)
     if cancel_requested(engine):
         # Cancelled during an earlier view layer: this one stays black. (np.zeros only reserves
         # the film's memory, so an empty film for the figures costs nothing.)
@@ -99,9 +120,11 @@ def _render_into(engine, depsgraph, result, border, t0: float) -> None:
         resolution=(engine.resolution_x, engine.resolution_y),
         border=border,
         engine=engine,
+        leave_out=is_hidden_preview_floor if engine.is_preview else None,
     )
-    for warning in exported.warnings:
-        engine.warn_once(f"Ember: {warning}")
+    if not engine.is_preview:  # thumbnails are Blender's scene, not the user's: no warnings
+        for warning in exported.warnings:
+            engine.warn_once(f"Ember: {warning}")
     rows, cols = exported.scene.camera.film_shape
     if (cols, rows) != (result.resolution_x, result.resolution_y):
         raise RuntimeError(
@@ -277,6 +300,8 @@ class Status:
         last_stats["status"] = text
         self.engine.update_stats("", text)
         self.engine.update_progress(1.0)
+        if self.engine.is_preview:
+            return  # one line per thumbnail, for every material edit, would flood the console
         share = (self.display.seconds + self.noise_throttle.seconds) / max(s["seconds"], 1e-9)
         print(
             f"Ember: {film.width}x{film.height}, {text}; progressive display "

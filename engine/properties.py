@@ -177,6 +177,24 @@ def render_threads(render) -> int:
     return max(1, int(render.threads))
 
 
+# Material, light and world thumbnails (32 and 128 px): few samples and bounces and small
+# batches, so a 128 px thumbnail takes well under a second on two cores and refreshes as it goes.
+PREVIEW_SAMPLES = 16
+PREVIEW_MAX_BOUNCES = 2
+PREVIEW_BATCH_SIZE = 1 << 14
+
+
+def preview_settings(scene) -> RenderSettings:
+    """The kernel's RenderSettings for a preview thumbnail: fixed ones, not the scene's (the
+    preview scene is Blender's own, whatever the user's render settings are)."""
+    return RenderSettings(
+        samples=PREVIEW_SAMPLES,
+        max_bounces=PREVIEW_MAX_BOUNCES,
+        batch_size=PREVIEW_BATCH_SIZE,
+        threads=render_threads(scene.render),
+    )
+
+
 def render_settings(scene, frame: int = 0) -> RenderSettings:
     """The kernel's RenderSettings for `scene.ember` at `frame` (the frame only moves the seed,
     and only with use_animated_seed), with Blender's render threads."""

@@ -1,7 +1,7 @@
 """EmberRenderEngine: Blender's entry point. A thin class: flags, then delegation.
 
-Final renders go to engine/final.py, pass declarations to engine/result.py. Ember has no
-viewport renderer and no preview renders yet.
+Final renders and preview thumbnails go to engine/final.py, pass declarations to
+engine/result.py.
 """
 
 from __future__ import annotations
@@ -14,9 +14,8 @@ from . import final, result
 class EmberRenderEngine(bpy.types.RenderEngine):
     bl_idname = "EMBER"
     bl_label = "Ember"
-    # No material/light/world preview thumbnails: they would run the full path tracer in the
-    # preview job for every edit; Blender shows no preview rather than a slow one.
-    bl_use_preview = False
+    # Material, light and world thumbnails render with Ember, with preview settings (final.py).
+    bl_use_preview = True
     # Run Blender's compositor and sequencer on Ember's result. The default is already on
     # (whatever the docs say), but a render engine should say so itself (BLENDER.md).
     bl_use_postprocess = True

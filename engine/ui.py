@@ -3,9 +3,9 @@
 Ember's own settings (scene.ember) get Render Properties panels; its passes get a View Layer
 panel. Built-in panels show for an engine listed in their COMPAT_ENGINES: Ember joins the
 generic set (the panels marked 'BLENDER_RENDER': output, format, colour management, camera
-lens, object visibility...), as Cycles and Blender's render-engine template do, minus the ones
-that do not apply, plus the EEVEE panels for data Ember reads (material and world surface, light
-settings, camera depth of field).
+lens, object visibility, light preview...), as Cycles and Blender's render-engine template do,
+minus the ones that do not apply, plus the EEVEE panels for data Ember reads (material and world
+surface, light settings, camera depth of field) and the material preview.
 """
 
 from __future__ import annotations
@@ -14,14 +14,14 @@ import bpy
 
 ENGINE = "EMBER"
 
-# Generic panels that do not apply: previews (bl_use_preview is off), and the light panels that
-# only show the light type (DATA_PT_EEVEE_light below shows it with the values Ember reads).
-EXCLUDED_GENERIC_PANELS = frozenset(
-    {"DATA_PT_preview", "DATA_PT_light", "NODE_DATA_PT_light", "MATERIAL_PT_preview"}
-)
-# EEVEE panels showing exactly the data Ember exports.
+# Generic panels that do not apply: the light panels that only show the light type
+# (DATA_PT_EEVEE_light below shows it with the values Ember reads).
+EXCLUDED_GENERIC_PANELS = frozenset({"DATA_PT_light", "NODE_DATA_PT_light"})
+# EEVEE panels showing exactly the data Ember exports, and the material preview (Ember renders
+# the thumbnails: bl_use_preview).
 EEVEE_PANELS = frozenset(
     {
+        "MATERIAL_PT_preview",
         "EEVEE_MATERIAL_PT_context_material",
         "EEVEE_MATERIAL_PT_surface",
         "EEVEE_WORLD_PT_surface",

@@ -49,7 +49,7 @@ class ExportResult:
 
 
 def export_scene(
-    depsgraph, *, camera_object=None, resolution=None, border=None, engine=None
+    depsgraph, *, camera_object=None, resolution=None, border=None, engine=None, leave_out=None
 ) -> ExportResult:
     """Export an evaluated depsgraph.
 
@@ -58,6 +58,7 @@ def export_scene(
     border: (min_x, max_x, min_y, max_y) in 0..1 frame coordinates (y up); default the scene's
         render border when `render.use_border` is on.
     engine: a RenderEngine, for `camera_model_matrix`.
+    leave_out: a predicate on evaluated objects; those it accepts are not exported.
 
     A render depsgraph (RenderEngine.render) already holds only what a render shows. A viewport
     depsgraph (`context.evaluated_depsgraph_get()`, as in scripts and tests) is filtered to the
@@ -76,7 +77,7 @@ def export_scene(
     meshes = MeshCollector(materials)
     lights = LightCollector(warnings)
     counts = {"objects": set()}
-    _walk_instances(depsgraph, meshes, lights, warnings, counts)
+    _walk_instances(depsgraph, meshes, lights, warnings, counts, leave_out)
 
     camera = export_camera(depsgraph, camera_object, resolution, border, engine, warnings)
     mesh = meshes.build()
@@ -100,13 +101,15 @@ def export_scene(
     return ExportResult(kernel_scene, warnings.lines(), stats)
 
 
-def _walk_instances(depsgraph, meshes, lights, warnings, counts) -> None:
+def _walk_instances(depsgraph, meshes, lights, warnings, counts, leave_out=None) -> None:
     """Send every renderable object instance to the mesh or light collector."""
     check_render_visibility = depsgraph.mode == "VIEWPORT"
     for inst in depsgraph.object_instances:
         obj = inst.object
         if not inst.is_instance and not inst.show_self:
             continue  # an instancer that only shows its instances
+        if leave_out is not None and leave_out(obj):
+            continue
         if check_render_visibility and _hidden_in_render(inst, obj):
             continue  # a viewport depsgraph still holds objects a render depsgraph drops
         kind = obj.type

@@ -43,6 +43,8 @@ PANELS_JOINED = (
     "DATA_PT_camera_dof",
     "EEVEE_MATERIAL_PT_surface",
     "EEVEE_WORLD_PT_surface",
+    "MATERIAL_PT_preview",  # Ember renders the thumbnails (bl_use_preview)
+    "DATA_PT_preview",
 )
 
 
