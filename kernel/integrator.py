@@ -10,6 +10,7 @@ heuristic); delta lobes and delta lights take weight 1. Bounce counting follows 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -21,7 +22,7 @@ from .geometry import SHADOW_SHORTEN, Triangles, scene_bounds, spawn
 from .lights import DISTANT, LightSampler
 from .mis import mis_weight
 from .sampling import INV_PI, dot, max3, square_to_cosine_hemisphere, to_world
-from .scene import MATERIAL_DIFFUSE, MATERIAL_MIRROR, Scene
+from .scene import MATERIAL_DIFFUSE, MATERIAL_MIRROR, Camera, Scene
 from .settings import RenderSettings
 
 # Largest sample value kept: squares up to 1e200 summed over 1e100 samples stay finite (film.py).
@@ -107,8 +108,20 @@ class PreparedScene:
             and not scene.sun_lights.camera_visible[self.soft_suns].any()
         )
         self.use_mis = settings.strategy == "mis"
+        self.shared = False  # True for with_camera() copies
+
+    def with_camera(self, camera: Camera) -> PreparedScene:
+        """The same prepared geometry, lights and BVHs seen through another camera, so a view
+        change or another resolution needs no rebuild (the viewport). Nothing here depends on
+        the camera but `scene.camera`. The copy shares the BVHs and never closes them."""
+        view = copy.copy(self)
+        view.scene = replace(self.scene, camera=camera)
+        view.shared = True
+        return view
 
     def close(self) -> None:
+        if self.shared:
+            return  # a with_camera() copy: the original owns the BVHs
         self.accel.close()
         if self.light_accel is not None:
             self.light_accel.close()

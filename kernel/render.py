@@ -40,13 +40,19 @@ STOP_POLL_SECONDS = 0.05  # how often a cancel is checked while a batch traces
 
 
 class Renderer:
-    """Prepare once, then iterate `passes()` for progressive films."""
+    """Prepare once, then iterate `passes()` for progressive films.
 
-    def __init__(self, scene: Scene, settings: RenderSettings) -> None:
+    prepared: a PreparedScene of this scene to reuse instead of building one (typically
+    `other.with_camera(scene.camera)`, as the viewport does for view moves and resolutions).
+    """
+
+    def __init__(
+        self, scene: Scene, settings: RenderSettings, prepared: PreparedScene | None = None
+    ) -> None:
         t0 = time.perf_counter()
         self.scene = scene
         self.settings = settings
-        self.prepared = PreparedScene(scene, settings)
+        self.prepared = PreparedScene(scene, settings) if prepared is None else prepared
         rows, cols = scene.camera.film_shape
         self.film = Film(rows, cols)
         self.adaptive = settings.noise_target > 0

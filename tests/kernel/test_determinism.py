@@ -51,3 +51,30 @@ def test_seed_changes_the_image(scene, reference) -> None:
     settings = RenderSettings(samples=SAMPLES, max_bounces=6, strategy="mis", seed=2)
     other = render(scene, settings).mean()
     assert np.abs(other - reference["mean"]).max() > 1e-3
+
+
+def test_a_prepared_scene_reused_with_another_camera_renders_as_a_fresh_one(scene) -> None:
+    """PreparedScene.with_camera (the viewport's view moves and resolutions) shares the BVHs and
+    lights; the image through the new camera must be the one a fresh preparation gives, and the
+    original must still render once its copy has finished."""
+    from dataclasses import replace
+
+    from ember.kernel import Renderer
+
+    settings = RenderSettings(samples=4, max_bounces=4, seed=2, threads=1)
+    moved = np.array(scene.camera.world_from_camera)
+    moved[:3, 3] += [0.3, 0.2, -0.1]
+    camera = replace(scene.camera, world_from_camera=moved, width=20, height=12)
+    fresh = render(replace(scene, camera=camera), settings)
+    original = Renderer(scene, settings)
+    view = original.prepared.with_camera(camera)
+    reused = Renderer(view.scene, settings, prepared=view)
+    for _ in reused.passes():
+        pass
+    assert reused.prepared.accel is original.prepared.accel  # no rebuild
+    assert np.array_equal(reused.film.sum, fresh.sum) and np.array_equal(
+        reused.film.count, fresh.count
+    )
+    for _ in original.passes():  # the original still renders after its copy finished
+        pass
+    assert original.film.stats["samples"] == RES * RES * 4
