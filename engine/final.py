@@ -20,6 +20,7 @@ from .export import export_scene
 from .export.camera import border_crop
 from .properties import preview_settings, render_settings
 from .result import ResultWriter
+from .throttle import Throttle
 
 # Statistics of the last render() (for tools and tests; the status line shows the same).
 last_stats: dict = {}
@@ -158,34 +159,6 @@ def _trace(engine, renderer: Renderer, writer: ResultWriter, status: Status) -> 
         passes.close()  # stops the workers if the loop was left early
         status.trace_seconds = time.perf_counter() - status.start
     return renderer.film, cancelled or cancel_requested(engine)
-
-
-class Throttle:
-    """A periodic job (display refresh, noise estimate) allowed `budget` of the elapsed time:
-    due when `interval` has passed since the last run and one more run, costing what the last
-    one did, keeps its total within the budget."""
-
-    def __init__(self, budget: float, interval: float) -> None:
-        self.budget = budget
-        self.interval = interval
-        self.start = self.next_run = time.perf_counter()
-        self.seconds = 0.0
-        self.runs = 0
-        self.last_cost = 0.0
-
-    def restart(self) -> None:
-        self.start = self.next_run = time.perf_counter()
-
-    def due(self) -> bool:
-        now = time.perf_counter()
-        within_budget = self.seconds + self.last_cost <= self.budget * (now - self.start)
-        return now >= self.next_run and within_budget
-
-    def done(self, seconds: float) -> None:
-        self.seconds += seconds
-        self.runs += 1
-        self.last_cost = seconds
-        self.next_run = time.perf_counter() + self.interval
 
 
 class Status:

@@ -9,6 +9,8 @@ both sides.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
@@ -45,6 +47,13 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
             "the samples halve the noise"
         ),
         default=64,
+        min=1,
+        soft_max=4096,
+    )
+    viewport_samples: IntProperty(
+        name="Viewport Samples",
+        description="Samples per pixel of the Rendered viewport, after its coarse first images",
+        default=32,
         min=1,
         soft_max=4096,
     )
@@ -193,6 +202,21 @@ def preview_settings(scene) -> RenderSettings:
         batch_size=PREVIEW_BATCH_SIZE,
         threads=render_threads(scene.render),
     )
+
+
+def viewport_settings(scene) -> RenderSettings:
+    """The scene's settings for the Rendered viewport: its own sample count, no time limit and
+    no noise target (the viewport refines until Viewport Samples; a new view restarts it)."""
+    settings = render_settings(scene, scene.frame_current)
+    return replace(settings, samples=scene.ember.viewport_samples, time_limit=0.0, noise_target=0.0)
+
+
+def viewport_pixel_size(render, preferences) -> int:
+    """Blender's viewport Pixel Size (render.preview_pixel_size, shown under Performance):
+    screen pixels per rendered pixel; Automatic follows the interface's resolution scale."""
+    if render.preview_pixel_size == "AUTO":
+        return max(1, round(preferences.system.pixel_size))
+    return int(render.preview_pixel_size)
 
 
 def render_settings(scene, frame: int = 0) -> RenderSettings:

@@ -1,14 +1,14 @@
 """EmberRenderEngine: Blender's entry point. A thin class: flags, then delegation.
 
-Final renders and preview thumbnails go to engine/final.py, pass declarations to
-engine/result.py.
+Final renders and preview thumbnails go to engine/final.py, the Rendered viewport to
+engine/viewport.py, pass declarations to engine/result.py.
 """
 
 from __future__ import annotations
 
 import bpy
 
-from . import final, result
+from . import final, result, viewport
 
 
 class EmberRenderEngine(bpy.types.RenderEngine):
@@ -22,8 +22,8 @@ class EmberRenderEngine(bpy.types.RenderEngine):
     # False: show the Cycles/EEVEE shader nodes (Principled, Diffuse, Emission...) that Ember's
     # exporter reads. The default True would hide them for a custom node system.
     bl_use_shading_nodes_custom = False
-    # Material Preview shading in the viewport uses EEVEE, as for Cycles; Rendered shading has
-    # no Ember viewport renderer yet.
+    # Material Preview shading in the viewport uses EEVEE, as for Cycles; Rendered shading is
+    # Ember's (view_update / view_draw).
     bl_use_eevee_viewport = True
 
     def __init__(self, *args, **kwargs) -> None:
@@ -31,9 +31,24 @@ class EmberRenderEngine(bpy.types.RenderEngine):
         super().__init__(*args, **kwargs)
         # One engine instance renders every view layer of a frame: warn once per message.
         self.reported_warnings: set[str] = set()
+        self.viewport: viewport.ViewportState | None = None  # made by the first view_update
+
+    def __del__(self) -> None:
+        # Blender frees the engine when Rendered shading ends or the viewport closes: stop the
+        # viewport's threads (Cycles frees its session here too).
+        try:
+            viewport.free(self)
+        except ReferenceError:
+            pass  # the Blender side is already gone, and with it any viewport state
 
     def render(self, depsgraph) -> None:
         final.render(self, depsgraph)
+
+    def view_update(self, context, depsgraph) -> None:
+        viewport.view_update(self, context, depsgraph)
+
+    def view_draw(self, context, depsgraph) -> None:
+        viewport.view_draw(self, context, depsgraph)
 
     def update_render_passes(self, scene=None, renderlayer=None) -> None:
         result.register_passes(self, scene, renderlayer)

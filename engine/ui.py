@@ -68,6 +68,7 @@ class EMBER_RENDER_PT_sampling(EmberPanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(props, "samples", text="Max Samples" if adaptive else "Samples")
         col.prop(props, "time_limit")
+        layout.prop(props, "viewport_samples")
         col = layout.column(align=True)
         col.prop(props, "seed")
         col.prop(props, "use_animated_seed")
@@ -135,6 +136,15 @@ class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
         layout.prop(context.scene.ember, "batch_size")
 
 
+class EMBER_RENDER_PT_performance_viewport(EmberPanel, bpy.types.Panel):
+    bl_label = "Viewport"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        layout.prop(context.scene.render, "preview_pixel_size", text="Pixel Size")
+
+
 class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
     bl_label = "Passes"
     bl_context = "view_layer"
@@ -156,6 +166,7 @@ CLASSES = (
     EMBER_RENDER_PT_performance,
     EMBER_RENDER_PT_performance_threads,
     EMBER_RENDER_PT_performance_memory,
+    EMBER_RENDER_PT_performance_viewport,
     EMBER_VIEW_LAYER_PT_passes,
 )
 

@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ...kernel import Scene, SceneError
+from ...kernel import Camera, Scene, SceneError
 from .camera import export_camera
 from .lights import LightCollector
 from .materials import MaterialTable
-from .mesh import MeshCollector, object_materials
+from .mesh import MeshCache, MeshCollector, object_materials
 from .report import ExportWarnings
 from .world import world_radiance
 
@@ -49,7 +49,16 @@ class ExportResult:
 
 
 def export_scene(
-    depsgraph, *, camera_object=None, resolution=None, border=None, engine=None, leave_out=None
+    depsgraph,
+    *,
+    camera_object=None,
+    resolution=None,
+    border=None,
+    engine=None,
+    leave_out=None,
+    mesh_cache: MeshCache | None = None,
+    view_camera: Camera | None = None,
+    render_visibility: bool = True,
 ) -> ExportResult:
     """Export an evaluated depsgraph.
 
@@ -59,6 +68,12 @@ def export_scene(
         render border when `render.use_border` is on.
     engine: a RenderEngine, for `camera_model_matrix`.
     leave_out: a predicate on evaluated objects; those it accepts are not exported.
+    mesh_cache: meshes read by earlier exports (the viewport's PersistentMeshCache); afterwards
+        it keeps only the meshes this export used. Default: a fresh one for this export.
+    view_camera: a kernel Camera to render from (the viewport's view) instead of a camera
+        object; the scene then needs no camera.
+    render_visibility: filter a viewport depsgraph to what a render shows (below). The
+        Rendered viewport passes False: it shows what the viewport shows, as Cycles' does.
 
     A render depsgraph (RenderEngine.render) already holds only what a render shows. A viewport
     depsgraph (`context.evaluated_depsgraph_get()`, as in scripts and tests) is filtered to the
@@ -70,16 +85,22 @@ def export_scene(
     scene = depsgraph.scene_eval
     if camera_object is None:
         camera_object = scene.camera
-    if camera_object is None:
+    if camera_object is None and view_camera is None:
         raise NoCameraError(f"Scene '{scene.name}' has no camera: add one, or set Scene > Camera")
     warnings = ExportWarnings()
     materials = MaterialTable(warnings)
-    meshes = MeshCollector(materials)
+    meshes = MeshCollector(materials, mesh_cache)
     lights = LightCollector(warnings)
     counts = {"objects": set()}
-    _walk_instances(depsgraph, meshes, lights, warnings, counts, leave_out)
+    reads_before = meshes.cache.reads
+    check = render_visibility and depsgraph.mode == "VIEWPORT"
+    _walk_instances(depsgraph, meshes, lights, warnings, counts, leave_out, check)
+    meshes.cache.keep_only(meshes.used_keys)
 
-    camera = export_camera(depsgraph, camera_object, resolution, border, engine, warnings)
+    if view_camera is not None:
+        camera = view_camera
+    else:
+        camera = export_camera(depsgraph, camera_object, resolution, border, engine, warnings)
     mesh = meshes.build()
     lights.check_soft_falloff(mesh)
     area, points, suns = lights.build()
@@ -92,7 +113,8 @@ def export_scene(
         "triangles": int(mesh.triangles.shape[0]),
         "objects": len(counts["objects"]),  # distinct source objects with triangles
         "instances": meshes.placements,  # every placement of them, instanced or not
-        "meshes": sum(1 for d in meshes.cache.values() if d.triangle_count),
+        "meshes": meshes.mesh_count,
+        "mesh_reads": meshes.cache.reads - reads_before,  # meshes read from Blender
         "materials": int(table.kind.shape[0]),
         "lights": lights.count,
         "light_triangles": int(area.triangles.shape[0]),
@@ -101,9 +123,10 @@ def export_scene(
     return ExportResult(kernel_scene, warnings.lines(), stats)
 
 
-def _walk_instances(depsgraph, meshes, lights, warnings, counts, leave_out=None) -> None:
+def _walk_instances(
+    depsgraph, meshes, lights, warnings, counts, leave_out=None, check_render_visibility=False
+) -> None:
     """Send every renderable object instance to the mesh or light collector."""
-    check_render_visibility = depsgraph.mode == "VIEWPORT"
     for inst in depsgraph.object_instances:
         obj = inst.object
         if not inst.is_instance and not inst.show_self:
@@ -126,7 +149,7 @@ def _walk_instances(depsgraph, meshes, lights, warnings, counts, leave_out=None)
         # render it twice. Empties, cameras, armatures... have no geometry.
         if not isinstance(obj.data, bpy.types.Mesh) or not _ray_visible(obj, warnings):
             continue
-        data = meshes.geometry(obj.data)
+        data = meshes.geometry(obj)
         before = meshes.placements
         meshes.add(data, np.array(inst.matrix_world), object_materials(obj, obj.data), obj.name)
         if meshes.placements > before:

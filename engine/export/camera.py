@@ -198,3 +198,59 @@ def _depth_of_field(data, params: LensParams, world_from_camera, depsgraph, warn
     if dof.aperture_blades >= 3 or abs(dof.aperture_ratio - 1.0) > 1e-6:
         warnings.add(f"Camera '{data.name}': bokeh blades and ratio not modelled (round aperture)")
     return float(aperture), float(max(focus, 1e-5))
+
+
+def camera_from_view(
+    view_matrix: np.ndarray, window_matrix: np.ndarray, width: int, height: int
+) -> Camera:
+    """The kernel Camera of a 3D viewport region: RegionView3D's view_matrix (world -> view)
+    and window_matrix (view -> clip, OpenGL conventions, as Blender's perspective_m4 and
+    orthographic_m4 build them) for a region of width x height pixels. Works for every view
+    (perspective, orthographic, camera view with its zoom and offset) because it reads the
+    frustum the region draws, not the camera's settings; depth of field is not modelled.
+
+    Perspective: a point at depth 1 (z = -1) lands at x_ndc = w00 x - w02, so the screen window
+    is ((-1 + w02) / w00, (1 + w02) / w00) and likewise in y; near and far come from w22, w23.
+    Orthographic: x_ndc = w00 x + w03. Blender's orthographic views clip from a negative
+    depth (in front of and behind the eye); the kernel clips from depth 0, so the origin moves
+    back to the near plane."""
+    w = np.asarray(window_matrix, np.float64)
+    world_from_camera = clear_scale(np.linalg.inv(np.asarray(view_matrix, np.float64)))
+    orthographic = abs(w[3, 3] - 1.0) < 1e-9 and abs(w[3, 2]) < 1e-9
+    if orthographic:
+        window = (
+            (-1.0 - w[0, 3]) / w[0, 0],
+            (1.0 - w[0, 3]) / w[0, 0],
+            (-1.0 - w[1, 3]) / w[1, 1],
+            (1.0 - w[1, 3]) / w[1, 1],
+        )
+        depth_range = -2.0 / w[2, 2]
+        near = depth_range * (-w[2, 3] - 1.0) / 2.0
+        far = near + depth_range
+        if near < 0:
+            world_from_camera = world_from_camera @ _translation(0.0, 0.0, -near)
+            near, far = 0.0, far - near
+    else:
+        window = (
+            (-1.0 + w[0, 2]) / w[0, 0],
+            (1.0 + w[0, 2]) / w[0, 0],
+            (-1.0 + w[1, 2]) / w[1, 1],
+            (1.0 + w[1, 2]) / w[1, 1],
+        )
+        near = w[2, 3] / (w[2, 2] - 1.0)
+        far = w[2, 3] / (w[2, 2] + 1.0)
+    return Camera(
+        world_from_camera=world_from_camera,
+        width=int(width),
+        height=int(height),
+        projection="orthographic" if orthographic else "perspective",
+        screen_window=tuple(float(x) for x in window),
+        clip_start=float(near),
+        clip_end=float(far),
+    )
+
+
+def _translation(x: float, y: float, z: float) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = (x, y, z)
+    return m

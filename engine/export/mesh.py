@@ -127,12 +127,54 @@ def object_materials(obj, data) -> list:
     return slots if len(slots) >= len(own) and slots else own
 
 
+class MeshCache:
+    """MeshData of evaluated meshes, each read once. Keyed by the evaluated datablock's address,
+    which every instance of one mesh shares while the depsgraph lives: enough for one export.
+    `reads` counts the meshes read from Blender (the expensive part of an export)."""
+
+    def __init__(self) -> None:
+        self.entries: dict = {}
+        self.reads = 0
+
+    def key(self, obj):
+        return obj.data.as_pointer()
+
+    def get(self, obj) -> MeshData:
+        """The MeshData of an evaluated object's mesh, read on first use."""
+        key = self.key(obj)
+        data = self.entries.get(key)
+        if data is None:
+            data = self.entries[key] = read_mesh(obj.data)
+            self.reads += 1
+        return data
+
+    def keep_only(self, keys: set) -> None:
+        """Drop the entries the last export did not use (deleted or hidden objects)."""
+        self.entries = {k: v for k, v in self.entries.items() if k in keys}
+
+
+class PersistentMeshCache(MeshCache):
+    """A MeshCache that outlives one export (the viewport's): only objects whose geometry
+    changed are read again. An evaluated mesh's address alone is not a safe key across
+    evaluations (a freed mesh's address is reused), so the original object's name joins it:
+    an object re-evaluated with new geometry is reported by the depsgraph and `invalidate`d,
+    and any other object reusing an address has another name."""
+
+    def key(self, obj):
+        return obj.original.name_full, obj.data.as_pointer()
+
+    def invalidate(self, object_names: set[str]) -> None:
+        """Forget the meshes of these original objects (their geometry changed)."""
+        self.entries = {k: v for k, v in self.entries.items() if k[0] not in object_names}
+
+
 class MeshCollector:
     """Accumulates instances of cached datablocks into world-space arrays."""
 
-    def __init__(self, materials: MaterialTable) -> None:
+    def __init__(self, materials: MaterialTable, cache: MeshCache | None = None) -> None:
         self.materials = materials
-        self.cache: dict[int, MeshData] = {}
+        self.cache = MeshCache() if cache is None else cache
+        self.used_keys: set = set()  # the cache entries this export placed
         self.vertices: list[np.ndarray] = []
         self.triangles: list[np.ndarray] = []
         self.material_ids: list[np.ndarray] = []
@@ -140,14 +182,15 @@ class MeshCollector:
         self.vertex_count = 0
         self.placements = 0
 
-    def geometry(self, mesh) -> MeshData:
-        """MeshData of an evaluated mesh datablock, read on first use. Keyed by the datablock's
-        address: every instance of one evaluated mesh shares it while the depsgraph lives."""
-        key = mesh.as_pointer()
-        data = self.cache.get(key)
-        if data is None:
-            data = self.cache[key] = read_mesh(mesh)
-        return data
+    def geometry(self, obj) -> MeshData:
+        """MeshData of an evaluated object's mesh, from the cache (read on first use)."""
+        self.used_keys.add(self.cache.key(obj))
+        return self.cache.get(obj)
+
+    @property
+    def mesh_count(self) -> int:
+        """Distinct meshes with triangles that this export placed."""
+        return sum(1 for k in self.used_keys if self.cache.entries[k].triangle_count)
 
     def add(self, data: MeshData, world: np.ndarray, materials: list, user: str) -> None:
         """Place `data` with the (4, 4) float64 object-to-world matrix `world`."""

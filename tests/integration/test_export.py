@@ -20,6 +20,7 @@ import scenes_bpy as sb  # noqa: E402  (needs bpy; conftest puts this folder on 
 from mathutils import Matrix  # noqa: E402
 
 from ember.engine.export import ExportResult, NoCameraError, export_scene  # noqa: E402
+from ember.engine.export.camera import camera_from_view  # noqa: E402
 from ember.kernel import MATERIAL_DIFFUSE, MATERIAL_MIRROR, SceneError, scenes  # noqa: E402
 
 
@@ -641,6 +642,52 @@ def test_screen_window_matches_view_frame(scene, kind, fit, width, height, aspec
     assert np.allclose(got.screen_window, expect, atol=1e-6)
     assert got.projection == ("orthographic" if kind == "ORTHO" else "perspective")
     assert (got.width, got.height) == (width, height)
+
+
+@pytest.mark.parametrize("kind, fit, width, height, aspect, shift", CAMERA_CASES)
+def test_viewport_camera_from_the_regions_matrices(scene, kind, fit, width, height, aspect, shift):
+    """The Rendered viewport reads a region's view and window matrices. A camera's own
+    projection (Object.calc_matrix_camera, what the viewport draws in camera view without
+    zoom) must give the camera the exporter builds from its settings."""
+    cam = sb.camera(scene, eye=(1, -5, 2), target=(0, 0, 0.5), lens=35.0)
+    cam.data.type, cam.data.sensor_fit = kind, fit
+    cam.data.sensor_width, cam.data.sensor_height = 32.0, 18.0
+    cam.data.ortho_scale = 5.0
+    cam.data.shift_x, cam.data.shift_y = shift
+    cam.data.clip_start, cam.data.clip_end = 0.2, 50.0
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
+    r.pixel_aspect_x, r.pixel_aspect_y = aspect
+    expected = export().scene.camera
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    window = cam.calc_matrix_camera(
+        depsgraph, x=width, y=height, scale_x=aspect[0], scale_y=aspect[1]
+    )
+    view = np.linalg.inv(np.array(cam.matrix_world))
+    got = camera_from_view(view, np.array(window), width, height)
+    assert got.projection == expected.projection and (got.width, got.height) == (width, height)
+    assert np.allclose(got.screen_window, expected.screen_window, rtol=1e-5, atol=1e-6)
+    assert np.allclose(got.world_from_camera, expected.world_from_camera, atol=1e-9)
+    assert np.isclose(got.clip_start, 0.2, rtol=1e-5) and np.isclose(got.clip_end, 50.0, rtol=1e-5)
+
+
+def test_orthographic_viewport_clipping_behind_the_eye_moves_the_origin_back(scene):
+    """Blender's orthographic views clip from a negative depth; the kernel clips from 0, so
+    the camera moves back to the near plane: the same pixel's ray covers the same line."""
+    near, far, half = -4.0, 6.0, 2.0
+    window = np.array(
+        [
+            [1 / half, 0, 0, 0],
+            [0, 1 / half, 0, 0],
+            [0, 0, -2 / (far - near), -(far + near) / (far - near)],
+            [0, 0, 0, 1],
+        ]
+    )
+    view = np.linalg.inv(np.array(Matrix.Translation((1.0, 2.0, 3.0))))
+    got = camera_from_view(view, window, 8, 8)
+    assert got.projection == "orthographic" and got.screen_window == (-2.0, 2.0, -2.0, 2.0)
+    assert (got.clip_start, got.clip_end) == (0.0, far - near)
+    assert np.allclose(got.world_from_camera[:3, 3], (1.0, 2.0, 3.0 - near))
 
 
 def test_camera_matrix_clip_dof_and_percentage(scene):

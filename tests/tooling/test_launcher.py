@@ -76,8 +76,8 @@ def test_sigint_to_the_launchers_pid_reaches_python_and_the_folder_is_removed(tm
 
 
 def test_a_failed_lint_fails_the_test_run(tmp_path) -> None:
-    """./ember test hands ruff's exit status to pytest in EMBER_RUFF_STATUS; the run fails
-    although the tests pass, and says why."""
+    """./ember test hands ruff's exit status to pytest in EMBER_RUFF_STATUS; a failed lint
+    fails the run although the tests pass, and says why."""
     env = {**launcher_env(), "EMBER_RUFF_STATUS": "1"}
     args = [sys.executable, "-P", "-m", "pytest", "-q", "-p", "no:cacheprovider"]
     test = "tests/tooling/test_manifest.py::test_tagline"
@@ -86,8 +86,4 @@ def test_a_failed_lint_fails_the_test_run(tmp_path) -> None:
     )
     assert out.returncode == 1, out.stdout + out.stderr
     assert "1 passed" in out.stdout and "ruff check failed (exit 1)" in out.stdout
-    env["EMBER_RUFF_STATUS"] = "0"
-    out = subprocess.run(
-        [*args, test], capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=120
-    )
-    assert out.returncode == 0, out.stdout + out.stderr
+    # EMBER_RUFF_STATUS=0 needs no test here: every `./ember test` run sets it.
