@@ -307,7 +307,7 @@ class MaterialTable:
         """Record that object `user` renders with material rows `rows` (for the warnings)."""
         for r in rows:
             for note in self.notes[r]:
-                self.warnings.add(f"Material '{self.names[r]}': {note}", user)
+                self.warnings.add_material_note(note, self.names[r], user)
 
     def build(self) -> Materials:
         if not self.kind:

@@ -357,6 +357,21 @@ def test_unsupported_nodes_give_one_warning_per_problem(scene):
     assert np.allclose(m.albedo[m.names.index("Glass")], 1.0)  # Glass BSDF's white colour
 
 
+def test_one_approximation_in_many_materials_is_one_line(scene):
+    """Every default Principled BSDF lacks the specular layer: five of them (on six objects)
+    make one line naming three and counting the rest, not five lines every render."""
+    for i in range(5):
+        mat = bpy.data.materials.new(f"paint{i}")  # a default Principled BSDF tree (5.x)
+        cube(f"c{i}", material=mat).location = (2 * i, 0, 0)
+    cube("c5", material=bpy.data.materials["paint0"]).location = (0, 3, 0)
+    sb.camera(scene)
+    sb.set_world(scene, (1.0, 1.0, 1.0))
+    assert export().warnings == [
+        "Materials 'paint0', 'paint1', 'paint2' and 2 more: Principled BSDF specular layer not "
+        "modelled (diffuse base only) (6 objects)"
+    ]
+
+
 def test_materials_without_a_surface_say_what_cycles_does(scene):
     """Black both in Ember and in Cycles without any shader; with a volume shader only, Cycles
     renders the volume behind a transparent surface (checked with bpy 5.3), Ember an opaque
