@@ -30,7 +30,7 @@ class StandInEngine:
     a record of the calls (tests/integration/test_viewport.py uses it too)."""
 
     def __init__(self) -> None:
-        self.viewport = None
+        self.ember_viewport = None
         self.redraws = 0
         self.reports: list[tuple[str, str]] = []
         self.status = ""
@@ -178,7 +178,7 @@ def main() -> None:
     t0 = time.perf_counter()
     viewport.view_update(engine, context, depsgraph)
     viewport.view_draw(engine, context, depsgraph)
-    session = engine.viewport.session
+    session = engine.ember_viewport.session
     images["open"] = session.wait_for_image(0, timeout=120)
     timings["open the view (export + BVH)"] = [time.perf_counter() - t0]
     handler = Updates(engine, context)
@@ -212,7 +212,7 @@ def main() -> None:
 
             seconds, images["edit"] = first_image_after(session, edit)
             timings.setdefault("small object edited (1 re-read)", []).append(seconds)
-        exporter = engine.viewport.exporter
+        exporter = engine.ember_viewport.exporter
         for kind, message in engine.reports:
             print(f"report: {kind} {message}")
         print(

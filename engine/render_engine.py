@@ -31,7 +31,7 @@ class EmberRenderEngine(bpy.types.RenderEngine):
         super().__init__(*args, **kwargs)
         # One engine instance renders every view layer of a frame: warn once per message.
         self.reported_warnings: set[str] = set()
-        self.viewport: viewport.ViewportState | None = None  # made by the first view_update
+        self.ember_viewport: viewport.ViewportState | None = None  # made by the first view_update
 
     def __del__(self) -> None:
         # Blender frees the engine when Rendered shading ends or the viewport closes: stop the

@@ -101,9 +101,9 @@ class ViewportState:
 
 
 def state_of(engine) -> ViewportState:
-    if engine.viewport is None:
-        engine.viewport = ViewportState()
-    return engine.viewport
+    if engine.ember_viewport is None:
+        engine.ember_viewport = ViewportState()
+    return engine.ember_viewport
 
 
 def view_update(engine, context, depsgraph) -> None:
@@ -176,7 +176,7 @@ def report_once(engine, state: ViewportState, message: str) -> None:
 def free(engine) -> None:
     """The engine is being freed (Rendered shading ended, the viewport closed): stop the
     session's thread and the kernel threads it started."""
-    state = getattr(engine, "viewport", None)
+    state = getattr(engine, "ember_viewport", None)
     if state is not None:
-        engine.viewport = None
+        engine.ember_viewport = None
         state.close()

@@ -304,7 +304,7 @@ def test_view_update_and_draw_follow_the_view_without_exporting(ember_engine, mo
     context = region_context(scene.camera, 40, 30)
     try:
         viewport.view_update(engine, context, depsgraph)
-        state = engine.viewport
+        state = engine.ember_viewport
         assert state.exporter.exports == 1
         viewport.view_draw(engine, context, depsgraph)
         assert state.session.wait_until_idle(WAIT)
@@ -324,7 +324,7 @@ def test_view_update_and_draw_follow_the_view_without_exporting(ember_engine, mo
         assert not [r for r in engine.reports if r[0] == "ERROR"], engine.reports
     finally:
         viewport.free(engine)
-    assert engine.viewport is None
+    assert engine.ember_viewport is None
 
 
 # ---- drawing with the gpu module ------------------------------------------------------------
