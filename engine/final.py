@@ -1,4 +1,5 @@
-"""Final renders (F12, `blender -b`, `bpy.ops.render.render`): export -> kernel -> result.
+"""Final renders (F12, `blender -b`, `bpy.ops.render.render`) and preview thumbnails:
+export -> kernel -> result. Previews use fixed preview settings and print nothing.
 
 One `begin_result` per view layer, `update_result` while the kernel's passes arrive (throttled so
 the display costs a bounded share of the render), one `end_result` in a `finally`: a render

@@ -177,8 +177,9 @@ class ViewportSession:
         return not self._closing and self._done_generation != self._generation
 
     def wait_for_image(self, newer_than: int = 0, timeout: float | None = None):
-        """The first image with a version above `newer_than`, or None at the timeout or when
-        the session closes or the refinement ended without one (tests, benchmarks)."""
+        """The latest image once one with a version above `newer_than` is published (the
+        images between may be skipped), or None at the timeout, at close, or when the
+        refinement ended without one (tests, benchmarks)."""
         with self._cond:
             self._cond.wait_for(
                 lambda: (
