@@ -24,8 +24,8 @@ LAUNCHER = REPO_ROOT / "ember"
 WAIT_FOR_SIGINT = textwrap.dedent(
     """
     import os, sys, time
-    print("ready", os.environ["BLENDER_USER_RESOURCES"], flush=True)
-    try:
+    try:  # entered before "ready": a SIGINT right after it lands in here
+        print("ready", os.environ["BLENDER_USER_RESOURCES"], flush=True)
         time.sleep(120)
     except KeyboardInterrupt:
         print("KeyboardInterrupt", flush=True)
