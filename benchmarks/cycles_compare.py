@@ -69,10 +69,8 @@ def configure_ember(scene, spp: int, seed: int, threads: int, bounces: int = MAX
     scene.render.engine = "EMBER"
     e = scene.ember
     e.samples, e.seed, e.use_animated_seed = spp, seed, False
-    if hasattr(e, "threads"):  # before Ember followed Blender's own Threads setting
-        e.threads = threads
     e.max_bounces, e.time_limit = bounces, 0.0
-    _common(scene, threads)
+    _common(scene, threads)  # Blender's render threads, which Ember and Cycles both use
 
 
 def _common(scene, threads: int) -> None:

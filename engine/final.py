@@ -1,4 +1,5 @@
-"""Final renders (F12, `blender -b`, `bpy.ops.render.render`): export -> kernel -> result.
+"""Final renders (F12, `blender -b`, `bpy.ops.render.render`) and preview thumbnails:
+export -> kernel -> result. Previews use fixed preview settings and print nothing.
 
 One `begin_result` per view layer, `update_result` while the kernel's passes arrive (throttled so
 the display costs a bounded share of the render), one `end_result` in a `finally`: a render
@@ -18,8 +19,9 @@ import traceback
 from ..kernel import Film, Renderer, RenderSettings, SceneError
 from .export import export_scene
 from .export.camera import border_crop
-from .properties import render_settings
+from .properties import preview_settings, render_settings
 from .result import ResultWriter
+from .throttle import Throttle
 
 # Statistics of the last render() (for tools and tests; the status line shows the same).
 last_stats: dict = {}
@@ -61,6 +63,27 @@ def result_size(border, width: int, height: int) -> tuple[int, int]:
         return width, height
 
 
+# Blender's preview scene (preview.blend) hides its floor from camera rays with this material
+# (alpha = 1 - Light Path's Is Camera Ray), so thumbnails show the object on a transparent
+# background. Ember models neither alpha nor ray types and would show an opaque floor filling
+# the thumbnail: previews leave it out (it then neither shades nor lights the object).
+PREVIEW_HIDDEN_MATERIAL = "FloorHidden"
+
+
+def is_hidden_preview_floor(obj) -> bool:
+    return any(
+        slot.material is not None and slot.material.name == PREVIEW_HIDDEN_MATERIAL
+        for slot in obj.material_slots
+    )
+
+
+def settings_for(engine, scene) -> RenderSettings:
+    """A preview thumbnail's fixed settings, or the scene's for a final render."""
+    if engine.is_preview:
+        return preview_settings(scene)
+    return render_settings(scene, scene.frame_current)
+
+
 def render(engine, depsgraph) -> None:
     """RenderEngine.render for one view layer: always ends with a merged result."""
     t0 = time.perf_counter()
@@ -73,7 +96,7 @@ def render(engine, depsgraph) -> None:
     except KeyboardInterrupt:
         # During export: nothing traced, nothing to keep; the result stays black.
         wall = time.perf_counter() - t0
-        Status(engine, render_settings(scene.ember)).finish(Film(h, w), True, 0.0, wall)
+        Status(engine, settings_for(engine, scene)).finish(Film(h, w), True, 0.0, wall)
     except SceneError as exc:
         engine.report({"ERROR"}, f"Ember: {exc}")
     except Exception as exc:  # noqa: BLE001 - Blender would print and swallow it
@@ -86,7 +109,7 @@ def render(engine, depsgraph) -> None:
 def _render_into(engine, depsgraph, result, border, t0: float) -> None:
     scene = depsgraph.scene_eval
     last_stats.clear()
-    settings = render_settings(scene.ember, scene.frame_current)
+    settings = settings_for(engine, scene)
     if cancel_requested(engine):
         # Cancelled during an earlier view layer: this one stays black. (np.zeros only reserves
         # the film's memory, so an empty film for the figures costs nothing.)
@@ -99,9 +122,11 @@ def _render_into(engine, depsgraph, result, border, t0: float) -> None:
         resolution=(engine.resolution_x, engine.resolution_y),
         border=border,
         engine=engine,
+        leave_out=is_hidden_preview_floor if engine.is_preview else None,
     )
-    for warning in exported.warnings:
-        engine.warn_once(f"Ember: {warning}")
+    if not engine.is_preview:  # thumbnails are Blender's scene, not the user's: no warnings
+        for warning in exported.warnings:
+            engine.warn_once(f"Ember: {warning}")
     rows, cols = exported.scene.camera.film_shape
     if (cols, rows) != (result.resolution_x, result.resolution_y):
         raise RuntimeError(
@@ -135,34 +160,6 @@ def _trace(engine, renderer: Renderer, writer: ResultWriter, status: Status) -> 
         passes.close()  # stops the workers if the loop was left early
         status.trace_seconds = time.perf_counter() - status.start
     return renderer.film, cancelled or cancel_requested(engine)
-
-
-class Throttle:
-    """A periodic job (display refresh, noise estimate) allowed `budget` of the elapsed time:
-    due when `interval` has passed since the last run and one more run, costing what the last
-    one did, keeps its total within the budget."""
-
-    def __init__(self, budget: float, interval: float) -> None:
-        self.budget = budget
-        self.interval = interval
-        self.start = self.next_run = time.perf_counter()
-        self.seconds = 0.0
-        self.runs = 0
-        self.last_cost = 0.0
-
-    def restart(self) -> None:
-        self.start = self.next_run = time.perf_counter()
-
-    def due(self) -> bool:
-        now = time.perf_counter()
-        within_budget = self.seconds + self.last_cost <= self.budget * (now - self.start)
-        return now >= self.next_run and within_budget
-
-    def done(self, seconds: float) -> None:
-        self.seconds += seconds
-        self.runs += 1
-        self.last_cost = seconds
-        self.next_run = time.perf_counter() + self.interval
 
 
 class Status:
@@ -277,6 +274,8 @@ class Status:
         last_stats["status"] = text
         self.engine.update_stats("", text)
         self.engine.update_progress(1.0)
+        if self.engine.is_preview:
+            return  # one line per thumbnail, for every material edit, would flood the console
         share = (self.display.seconds + self.noise_throttle.seconds) / max(s["seconds"], 1e-9)
         print(
             f"Ember: {film.width}x{film.height}, {text}; progressive display "

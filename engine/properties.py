@@ -1,40 +1,33 @@
 """Ember's settings on Blender datablocks: `scene.ember` (EmberSceneSettings) and
 `view_layer.ember` (EmberViewLayerSettings: Ember's own passes).
 
-One PropertyGroup per datablock, as Cycles does. Tooltips say what each setting trades: time
-against noise, or bias against speed. `render_settings()` maps them onto the kernel's
-RenderSettings; it is the only place that knows both sides.
+One PropertyGroup per datablock, as Cycles does. Tooltips say in a line or two what each setting
+trades (time against noise, or bias against speed); docs/settings.md says how and why.
+`render_settings()` maps them onto the kernel's RenderSettings; it is the only place that knows
+both sides.
 """
 
 from __future__ import annotations
 
-import os
+from dataclasses import replace
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
 from ..kernel import RenderSettings
 
+# Tooltips are one or two short lines, as Cycles' are; docs/settings.md has the details.
 STRATEGIES = (
     (
         "MIS",
         "Multiple Importance",
-        "Combine light sampling and BSDF sampling with multiple importance sampling (Veach 1997, "
-        "ch. 9). Robust for small and large lights alike; each bounce costs one shadow ray more "
-        "than BSDF sampling",
+        "Light and BSDF sampling combined: robust under small and large lights",
     ),
-    (
-        "NEE",
-        "Light Sampling",
-        "Sample only the lights (next-event estimation). Low noise under small lights, but noisy "
-        "under large lights (such as a ceiling-sized panel). For comparison and measurement",
-    ),
+    ("NEE", "Light Sampling", "Sample only the lights: noisy under large lights. For comparison"),
     (
         "BSDF",
         "BSDF Sampling",
-        "Only follow BSDF rays and count the emitters they hit (point and sun lights are still "
-        "sampled: no ray can hit them). Cheapest per sample, very noisy under small lights. For "
-        "comparison and measurement",
+        "Follow only BSDF rays: very noisy under small lights. For comparison",
     ),
 )
 
@@ -52,18 +45,8 @@ PATTERNS = (
 )
 
 HEURISTICS = (
-    (
-        "POWER",
-        "Power",
-        "Power heuristic with exponent Beta (Veach's recommendation, Beta = 2): leans towards "
-        "whichever technique is locally better, usually the lower-noise choice",
-    ),
-    (
-        "BALANCE",
-        "Balance",
-        "Balance heuristic (the power heuristic with Beta = 1): weights proportional to each "
-        "technique's pdf. Provably never much worse than the best single technique",
-    ),
+    ("POWER", "Power", "Weights proportional to pdf to the power Beta (Veach's choice: 2)"),
+    ("BALANCE", "Balance", "Weights proportional to each technique's pdf (Power, Beta = 1)"),
 )
 
 
@@ -73,22 +56,23 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     samples: IntProperty(
         name="Samples",
         description=(
-            "Samples per pixel. Noise (standard error) falls as 1/sqrt(samples): four times the "
-            "samples halve the noise and take four times as long. With a Noise Target this is "
-            "the most any pixel gets"
+            "Samples per pixel; with a Noise Target, the most any pixel gets. Four times "
+            "the samples halve the noise"
         ),
         default=64,
         min=1,
         soft_max=4096,
     )
+    viewport_samples: IntProperty(
+        name="Viewport Samples",
+        description="Samples per pixel of the Rendered viewport, after its coarse first images",
+        default=32,
+        min=1,
+        soft_max=4096,
+    )
     time_limit: FloatProperty(
         name="Time Limit",
-        description=(
-            "Stop tracing after this many seconds even if samples remain (0 = no limit). The "
-            "stopped image is unbiased, only noisier; batches still tracing at the limit are "
-            "dropped, so the render ends within a fraction of a second of it (scene export and "
-            "preparation come before the clock starts)"
-        ),
+        description="Stop tracing after this many seconds, even if samples remain (0 = no limit)",
         default=0.0,
         min=0.0,
         soft_max=3600.0,
@@ -98,13 +82,8 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     noise_target: FloatProperty(
         name="Noise Target",
         description=(
-            "Stop when the image's estimated relative error (relative RMSE: noise divided by "
-            "brightness, over the whole image; 0.02 = 2%) reaches this (0 = off). Samples then "
-            "go adaptively where the noise is still high, and Samples becomes the per-pixel "
-            "maximum. Lower targets look cleaner and take longer: halving the target takes "
-            "about four times the samples. The status line shows the current estimate. The "
-            "image stays unbiased: a pixel's share is decided from its neighbours' samples, "
-            "never from its own"
+            "Stop when the image's estimated relative error reaches this (0.02 = 2%; 0 = "
+            "off). Samples then go where they lower the error most"
         ),
         default=0.0,
         min=0.0,
@@ -116,9 +95,8 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     adaptive_min_samples: IntProperty(
         name="Min Samples",
         description=(
-            "With a Noise Target: samples every pixel gets before the first adaptive decision "
-            "(at most Samples). More make the noise estimate that guides sampling more "
-            "reliable, so fewer noisy pixels are missed, but leave less to save on easy ones"
+            "With a Noise Target: samples every pixel gets before adaptive sampling "
+            "decides where the rest go"
         ),
         default=16,
         min=4,
@@ -127,9 +105,7 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     seed: IntProperty(
         name="Seed",
         description=(
-            "Seed of the random numbers. The same seed and settings give the same image whatever "
-            "the thread count or batch size; another seed gives another, equally valid noise "
-            "pattern"
+            "Seed of the random numbers: another seed gives another, equally valid noise pattern"
         ),
         default=0,
         min=0,
@@ -143,18 +119,15 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     use_animated_seed: BoolProperty(
         name="Animated Seed",
         description=(
-            "Add the frame number to the seed, so noise changes from frame to frame instead of "
-            "staying fixed on the image (better for animations that will be denoised or viewed "
-            "in motion)"
+            "Add the frame number to the seed, so the noise pattern changes from frame to frame"
         ),
         default=False,
     )
     max_bounces: IntProperty(
         name="Max Bounces",
         description=(
-            "Reflections after the first hit, counted as in Cycles (0 = direct light only). "
-            "Fewer bounces render faster but lose the indirect light beyond the limit, which "
-            "darkens the image (a bias, not noise)"
+            "Reflections after the first hit, counted as in Cycles (0 = direct light "
+            "only). Fewer: faster but darker"
         ),
         default=8,
         min=0,
@@ -164,15 +137,14 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     use_russian_roulette: BoolProperty(
         name="Russian Roulette",
         description=(
-            "End low-contribution paths at random after a few bounces and reweight the "
-            "survivors, so the mean is unchanged (unbiased). Each sample is cheaper, at the cost "
-            "of slightly more noise per sample"
+            "End dim paths at random and reweight the others: cheaper samples, the same "
+            "mean, a little more noise"
         ),
         default=True,
     )
     strategy: EnumProperty(
         name="Strategy",
-        description="How each bounce finds light",
+        description="How each bounce finds light (Multiple Importance is the robust choice)",
         items=STRATEGIES,
         default="MIS",
     )
@@ -184,33 +156,18 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     )
     beta: FloatProperty(
         name="Beta",
-        description=(
-            "Exponent of the power heuristic. 1 equals the balance heuristic; 2 is Veach's "
-            "choice; larger values approach picking the single best technique per sample"
-        ),
+        description="Exponent of the Power heuristic: 1 = Balance, 2 = Veach's choice",
         default=2.0,
         min=0.1,
         max=16.0,
         soft_min=1.0,
         soft_max=4.0,
     )
-    threads: IntProperty(
-        name="Threads",
-        description=(
-            "Worker threads tracing batches (0 = one per CPU core). More threads render faster "
-            "until the cores are busy; each in-flight batch holds its own memory"
-        ),
-        default=0,
-        min=0,
-        max=1024,
-    )
     batch_size: IntProperty(
         name="Batch Size",
         description=(
-            "Paths traced together (about 1 kB of memory each, per thread). Larger batches "
-            "amortise per-batch overhead (adding a batch to the image costs about the same "
-            "whatever its size); smaller ones refresh the image sooner and use less memory. "
-            "Cancelling does not wait for a batch. The image does not depend on it"
+            "Paths traced together, about 1 kB each, per thread. Larger: less overhead; "
+            "smaller: sooner refresh, less memory"
         ),
         default=1 << 16,
         min=1024,
@@ -234,18 +191,57 @@ class EmberViewLayerSettings(bpy.types.PropertyGroup):
     use_pass_noise: BoolProperty(
         name="Noise",
         description=(
-            "Per-pixel standard error of the Combined colour (RGB, same units): how far each "
-            "pixel's value is likely to be from the converged image, one sigma. Shows where "
-            "the noise is; four times the samples halve it"
+            "Per-pixel standard error of Combined, in its units: where the image is still noisy"
         ),
         default=False,
         update=_update_render_passes,
     )
 
 
-def render_settings(props: EmberSceneSettings, frame: int = 0) -> RenderSettings:
+def render_threads(render) -> int:
+    """Blender's own render threads (Render Properties > Performance > Threads), which
+    `blender -t N` sets: `render.threads` is the fixed count in FIXED mode and the detected
+    (or -t) count in AUTO mode."""
+    return max(1, int(render.threads))
+
+
+# Material, light and world thumbnails (32 and 128 px): few samples and bounces and small
+# batches, so a 128 px thumbnail takes well under a second on two cores and refreshes as it goes.
+PREVIEW_SAMPLES = 16
+PREVIEW_MAX_BOUNCES = 2
+PREVIEW_BATCH_SIZE = 1 << 14
+
+
+def preview_settings(scene) -> RenderSettings:
+    """The kernel's RenderSettings for a preview thumbnail: fixed ones, not the scene's (the
+    preview scene is Blender's own, whatever the user's render settings are)."""
+    return RenderSettings(
+        samples=PREVIEW_SAMPLES,
+        max_bounces=PREVIEW_MAX_BOUNCES,
+        batch_size=PREVIEW_BATCH_SIZE,
+        threads=render_threads(scene.render),
+    )
+
+
+def viewport_settings(scene) -> RenderSettings:
+    """The scene's settings for the Rendered viewport: its own sample count, no time limit and
+    no noise target (the viewport refines until Viewport Samples; a new view restarts it)."""
+    settings = render_settings(scene, scene.frame_current)
+    return replace(settings, samples=scene.ember.viewport_samples, time_limit=0.0, noise_target=0.0)
+
+
+def viewport_pixel_size(render, preferences) -> int:
+    """Blender's viewport Pixel Size (render.preview_pixel_size, shown under Performance):
+    screen pixels per rendered pixel; Automatic follows the interface's resolution scale."""
+    if render.preview_pixel_size == "AUTO":
+        return max(1, round(preferences.system.pixel_size))
+    return int(render.preview_pixel_size)
+
+
+def render_settings(scene, frame: int = 0) -> RenderSettings:
     """The kernel's RenderSettings for `scene.ember` at `frame` (the frame only moves the seed,
-    and only with use_animated_seed)."""
+    and only with use_animated_seed), with Blender's render threads."""
+    props = scene.ember
     seed = props.seed + (frame if props.use_animated_seed else 0)
     return RenderSettings(
         samples=props.samples,
@@ -257,11 +253,32 @@ def render_settings(props: EmberSceneSettings, frame: int = 0) -> RenderSettings
         sampler=props.sampling_pattern.lower(),
         russian_roulette=props.use_russian_roulette,
         batch_size=props.batch_size,
-        threads=props.threads or os.cpu_count() or 1,
+        threads=render_threads(scene.render),
         time_limit=props.time_limit,
         noise_target=props.noise_target,
         adaptive_min_samples=props.adaptive_min_samples,
     )
+
+
+@bpy.app.handlers.persistent
+def move_legacy_threads(*args) -> None:
+    """Files saved before Ember used Blender's render threads keep Ember's old Threads value
+    (0 = all cores) in scene.ember; the setting is gone, so the value is moved once, on load:
+    a fixed count becomes Blender's fixed thread count, unless the file already fixed Blender's
+    own. A load_post handler, so nothing changes while rendering."""
+    for scene in bpy.data.scenes:
+        group = scene.ember  # its stored values include those no property defines any more
+        if "threads" not in group.keys():
+            continue
+        threads = int(group["threads"])
+        del group["threads"]
+        if threads > 0 and scene.render.threads_mode == "AUTO":
+            scene.render.threads_mode, scene.render.threads = "FIXED", threads
+            print(
+                f"Ember: scene '{scene.name}': Ember's own Threads ({threads}) is now Blender's "
+                "Performance > Threads (fixed)",
+                flush=True,
+            )
 
 
 CLASSES = (EmberSceneSettings, EmberViewLayerSettings)
@@ -272,9 +289,12 @@ def register() -> None:
         bpy.utils.register_class(cls)
     bpy.types.Scene.ember = PointerProperty(type=EmberSceneSettings, name="Ember")
     bpy.types.ViewLayer.ember = PointerProperty(type=EmberViewLayerSettings, name="Ember")
+    bpy.app.handlers.load_post.append(move_legacy_threads)
 
 
 def unregister() -> None:
+    if move_legacy_threads in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(move_legacy_threads)
     del bpy.types.ViewLayer.ember
     del bpy.types.Scene.ember
     for cls in reversed(CLASSES):

@@ -3,9 +3,9 @@
 Ember's own settings (scene.ember) get Render Properties panels; its passes get a View Layer
 panel. Built-in panels show for an engine listed in their COMPAT_ENGINES: Ember joins the
 generic set (the panels marked 'BLENDER_RENDER': output, format, colour management, camera
-lens, object visibility...), as Cycles and Blender's render-engine template do, minus the ones
-that do not apply, plus the EEVEE panels for data Ember reads (material and world surface, light
-settings, camera depth of field).
+lens, object visibility, light preview...), as Cycles and Blender's render-engine template do,
+minus the ones that do not apply, plus the EEVEE panels for data Ember reads (material and world
+surface, light settings, camera depth of field) and the material preview.
 """
 
 from __future__ import annotations
@@ -14,14 +14,14 @@ import bpy
 
 ENGINE = "EMBER"
 
-# Generic panels that do not apply: previews (bl_use_preview is off), and the light panels that
-# only show the light type (DATA_PT_EEVEE_light below shows it with the values Ember reads).
-EXCLUDED_GENERIC_PANELS = frozenset(
-    {"DATA_PT_preview", "DATA_PT_light", "NODE_DATA_PT_light", "MATERIAL_PT_preview"}
-)
-# EEVEE panels showing exactly the data Ember exports.
+# Generic panels that do not apply: the light panels that only show the light type
+# (DATA_PT_EEVEE_light below shows it with the values Ember reads).
+EXCLUDED_GENERIC_PANELS = frozenset({"DATA_PT_light", "NODE_DATA_PT_light"})
+# EEVEE panels showing exactly the data Ember exports, and the material preview (Ember renders
+# the thumbnails: bl_use_preview).
 EEVEE_PANELS = frozenset(
     {
+        "MATERIAL_PT_preview",
         "EEVEE_MATERIAL_PT_context_material",
         "EEVEE_MATERIAL_PT_surface",
         "EEVEE_WORLD_PT_surface",
@@ -31,6 +31,13 @@ EEVEE_PANELS = frozenset(
         "DATA_PT_camera_dof_aperture",
     }
 )
+
+
+def split(layout):
+    """`layout` in Blender's property-split style, without animation dots (as Cycles' panels)."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout
 
 
 class EmberPanel:
@@ -48,9 +55,7 @@ class EMBER_RENDER_PT_sampling(EmberPanel, bpy.types.Panel):
     bl_label = "Sampling"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         props = context.scene.ember
         adaptive = props.noise_target > 0
         # As Cycles' Sampling panel: the noise target, its minimum, then the limits; with a
@@ -63,6 +68,7 @@ class EMBER_RENDER_PT_sampling(EmberPanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(props, "samples", text="Max Samples" if adaptive else "Samples")
         col.prop(props, "time_limit")
+        layout.prop(props, "viewport_samples")
         col = layout.column(align=True)
         col.prop(props, "seed")
         col.prop(props, "use_animated_seed")
@@ -73,9 +79,7 @@ class EMBER_RENDER_PT_light_paths(EmberPanel, bpy.types.Panel):
     bl_label = "Light Paths"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         props = context.scene.ember
         col = layout.column()
         col.prop(props, "max_bounces")
@@ -95,9 +99,7 @@ class EMBER_RENDER_PT_film(EmberPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         layout.prop(context.scene.render, "film_transparent", text="Transparent")
 
 
@@ -106,13 +108,42 @@ class EMBER_RENDER_PT_performance(EmberPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
-        props = context.scene.ember
-        col = layout.column(align=True)
-        col.prop(props, "threads")
-        col.prop(props, "batch_size")
+        pass  # everything is in the sub-panels, as in Cycles
+
+
+class EMBER_RENDER_PT_performance_threads(EmberPanel, bpy.types.Panel):
+    """Blender's own render threads, drawn as Cycles' Performance > Threads panel draws them
+    (Blender has no engine-independent panel for them: only Cycles' own draws them)."""
+
+    bl_label = "Threads"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        render = context.scene.render
+        col = layout.column()
+        col.prop(render, "threads_mode")
+        sub = col.column(align=True)
+        sub.enabled = render.threads_mode == "FIXED"
+        sub.prop(render, "threads")
+
+
+class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
+    bl_label = "Memory"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        layout.prop(context.scene.ember, "batch_size")
+
+
+class EMBER_RENDER_PT_performance_viewport(EmberPanel, bpy.types.Panel):
+    bl_label = "Viewport"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        layout.prop(context.scene.render, "preview_pixel_size", text="Pixel Size")
 
 
 class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
@@ -120,9 +151,7 @@ class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
     bl_context = "view_layer"
 
     def draw(self, context) -> None:
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = split(self.layout)
         view_layer = context.view_layer
         col = layout.column(heading="Include", align=True)
         col.prop(view_layer, "use_pass_combined")
@@ -136,6 +165,9 @@ CLASSES = (
     EMBER_RENDER_PT_light_paths,
     EMBER_RENDER_PT_film,
     EMBER_RENDER_PT_performance,
+    EMBER_RENDER_PT_performance_threads,
+    EMBER_RENDER_PT_performance_memory,
+    EMBER_RENDER_PT_performance_viewport,
     EMBER_VIEW_LAYER_PT_passes,
 )
 

@@ -168,8 +168,9 @@ def _area_light_hits(ps, paths, t_surface, camera, out) -> None:
     # above a light hovering closer than it (BSDF sampling never found a light 1e-6 m over a
     # 12 m floor).
     origin = np.where(camera, paths.o, paths.prev_p)
-    to_o = paths.o - origin
-    lengthen = np.sqrt(dot(to_o, to_o))
+    to_o = paths.o - paths.prev_p
+    with np.errstate(over="ignore"):  # a camera beyond float32 range: its rays miss anyway
+        lengthen = np.where(camera, 0, np.sqrt(dot(to_o, to_o)))
     out.count("light_geometry", paths.item)
     lprim, lt, _, _ = ps.light_accel.intersect(origin, paths.d, t_surface + lengthen)
     lanes = np.flatnonzero(lprim >= 0)

@@ -13,6 +13,7 @@ far from overflow; the film multiplies it back.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -153,6 +154,15 @@ class PreparedScene:
             and not self.world.present
             and not suns.camera_visible[self.soft_suns].any()
         )
+
+    def with_camera(self, camera) -> PreparedScene:
+        """The same prepared geometry, lights and BVHs seen through another camera, so a view
+        change or another resolution needs no rebuild (the viewport): nothing here depends on
+        the camera but `scene.camera` (the kernel frame is fitted to the geometry alone)."""
+        view = copy.copy(self)
+        view.scene = replace(self.scene, camera=camera)
+        view.has_lens = camera.aperture_radius > 0
+        return view
 
     def camera_rays(self, pixel: np.ndarray, u_pixel: np.ndarray, u_lens: np.ndarray | None):
         return generate_rays(self.scene.camera, self.frame, pixel, u_pixel, u_lens)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -42,6 +43,8 @@ PANELS_JOINED = (
     "DATA_PT_camera_dof",
     "EEVEE_MATERIAL_PT_surface",
     "EEVEE_WORLD_PT_surface",
+    "MATERIAL_PT_preview",  # Ember renders the thumbnails (bl_use_preview)
+    "DATA_PT_preview",
 )
 
 
@@ -88,9 +91,10 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
     props = ember_engine.ember
     props.samples, props.max_bounces, props.strategy, props.heuristic = 5, 3, "NEE", "BALANCE"
     props.beta, props.seed, props.use_russian_roulette = 3.0, 7, False
-    props.threads, props.batch_size, props.time_limit = 3, 4096, 2.5
+    props.batch_size, props.time_limit = 4096, 2.5
+    ember_engine.render.threads_mode, ember_engine.render.threads = "FIXED", 3
     props.noise_target, props.adaptive_min_samples = 0.03125, 12  # float32-exact
-    st = properties.render_settings(props, frame=10)
+    st = properties.render_settings(ember_engine, frame=10)
     assert st == RenderSettings(
         samples=5,
         max_bounces=3,
@@ -106,9 +110,34 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
         adaptive_min_samples=12,
     )
     props.use_animated_seed = True
-    assert properties.render_settings(props, frame=10).seed == 17
-    props.threads = 0
-    assert properties.render_settings(props).threads >= 1  # 0 = one per core
+    assert properties.render_settings(ember_engine, frame=10).seed == 17
+    ember_engine.render.threads_mode = "AUTO"  # what `blender -t 0` and new files use
+    assert properties.render_settings(ember_engine).threads == ember_engine.render.threads >= 1
+
+
+@pytest.mark.parametrize(
+    "legacy, mode_before, expected",
+    [(3, "AUTO", ("FIXED", 3)), (0, "AUTO", ("AUTO", None)), (3, "FIXED", ("FIXED", 5))],
+)
+def test_files_with_embers_old_threads_setting_load_and_keep_it(
+    ember_engine, tmp_path, legacy, mode_before, expected
+) -> None:
+    """Ember's own Threads (0 = all cores) was replaced by Blender's render threads. A file
+    saved with it still loads; a fixed count moves to Blender's setting once, unless the file
+    already fixed Blender's own (5 here), and the stale value is dropped."""
+    ember_engine.render.threads_mode, ember_engine.render.threads = mode_before, 5
+    ember_engine.ember["threads"] = legacy  # what the removed IntProperty stored
+    path = tmp_path / "old.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    scene = bpy.context.scene
+    assert "threads" not in scene.ember.keys()
+    mode, threads = expected
+    assert scene.render.threads_mode == mode
+    if threads is not None:
+        assert scene.render.threads == threads
+    assert properties.render_settings(scene).threads == scene.render.threads
 
 
 # ---- F12 -----------------------------------------------------------------------------------
@@ -201,6 +230,67 @@ def test_unsupported_node_warns_once_over_view_layers(ember_engine, capfd) -> No
     assert "glass" in warnings[0].lower() or "Glass" in warnings[0], warnings
 
 
+WARNING_ORDER_SCRIPT = textwrap.dedent(
+    """
+    import bpy, ember
+    from ember.examples import cornell_box
+    ember.register()
+    scene = cornell_box.build(resolution=8, samples=1)
+    tree = bpy.data.materials["white"].node_tree
+    glass = tree.nodes.new("ShaderNodeBsdfGlass")
+    tree.links.new(glass.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
+    scene.render.filepath = {path!r}
+    bpy.ops.render.render(write_still=True)
+    """
+)
+
+
+def test_warnings_are_printed_before_blenders_saved_line(tmp_path) -> None:
+    """Blender prints an engine's reports when the render operator returns, after "Saved:";
+    Ember prints its warnings while rendering, so a log reads in order. A fresh process:
+    Blender's own lines go to the file descriptor, not through pytest's capture."""
+    script = WARNING_ORDER_SCRIPT.format(path=str(tmp_path / "out"))
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    warned = [i for i, line in enumerate(lines) if line.startswith("Warning: Ember:")]
+    saved = [i for i, line in enumerate(lines) if "Saved:" in line]
+    assert len(warned) == 1 and "Glass BSDF" in lines[warned[0]], lines
+    assert len(saved) == 1 and warned[0] < saved[0], lines
+
+
+# ---- tooltips ------------------------------------------------------------------------------
+# Cycles' tooltips are a line or two; Blender wraps them at about 60-70 characters a line.
+TOOLTIP_MAX_CHARS = 130
+SETTINGS_DOC = Path(__file__).resolve().parents[2] / "docs" / "settings.md"
+
+
+def ember_properties():
+    """The RNA property of every setting Ember defines."""
+    for group in (properties.EmberSceneSettings, properties.EmberViewLayerSettings):
+        for prop in group.bl_rna.properties:
+            if prop.identifier not in ("rna_type", "name"):
+                yield prop
+
+
+def test_tooltips_are_short_and_every_setting_is_documented(ember_engine) -> None:
+    doc = SETTINGS_DOC.read_text()
+    for prop in ember_properties():
+        texts = [prop.description]
+        if prop.type == "ENUM":
+            texts += [item.description for item in prop.enum_items]
+        for text in texts:
+            assert text and len(text) <= TOOLTIP_MAX_CHARS, (prop.identifier, len(text), text)
+            assert text.count(". ") <= 1, (prop.identifier, text)  # at most two sentences
+        # The docs page names every setting, by its label and its Python name.
+        assert f"**{prop.name}** (`{prop.identifier}`" in doc, prop.identifier
+        if prop.type == "ENUM":
+            for item in prop.enum_items:
+                assert f"*{item.name}*" in doc, (prop.identifier, item.name)
+
+
 # ---- panels --------------------------------------------------------------------------------
 class RecordingLayout:
     """Stands in for UILayout (none exists without a window): records every prop() drawn and
@@ -234,5 +324,6 @@ def test_ember_panels_draw_existing_properties(ember_engine) -> None:
     names |= set(properties.EmberViewLayerSettings.__annotations__)
     assert names <= set(drawn), names - set(drawn)  # every setting is reachable in the UI
     assert {"film_transparent", "use_pass_z", "use_pass_normal", "use_pass_noise"} <= set(drawn)
+    assert {"threads_mode", "threads"} <= set(drawn)  # Blender's own, in Performance > Threads
     context.engine = "CYCLES"
     assert not any(panel_class.poll(context) for panel_class in ui.CLASSES)
