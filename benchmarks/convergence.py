@@ -8,7 +8,7 @@ independent images (own seed each) at 1, 2, 4, ... spp and measures the relative
 high-sample MIS reference, relMSE = mean(((x - r)^2 - var_r) / (r^2 + 1e-2)) (pbrt-v4 imgtool and
 Mitsuba's relative MSE; var_r, the reference's own noise, is subtracted because it adds to every
 strategy alike), with the wall time and the rays cast (film.stats). The way pbrt-v4 reports
-`--mse-reference-image` runs (TESTING.md section 5). Then adaptive sampling against uniform
+`--mse-reference-image` runs. Then adaptive sampling against uniform
 sampling, the time limit's overshoot and, with --cycles, Blender's Cycles on the same .blend files.
 Writes `README.md`, PNG plots and `ladder.csv` to --out; references are cached (with their
 variance) under `.cache/ember-bench/`, keyed by scene, resolution, spp and the kernel's source hash.

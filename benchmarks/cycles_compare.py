@@ -4,7 +4,7 @@ Each Cornell box is built once as a .blend by examples/cornell_box.py (the kerne
 materials, exactly) and rendered by both engines through `bpy.ops.render.render(write_still=True)`
 to 32-bit linear EXR, timed as the wall time of that call. Cycles runs on the CPU with unbiased
 settings (no clamping, denoising, adaptive sampling or light threshold; 1 px box filter; every
-bounce limit = Ember's max_bounces, whose counting matches Cycles', TESTING.md section 1). Each
+bounce limit = Ember's max_bounces, whose counting matches Cycles', settings.py). Each
 engine's error is measured against its own reference: Cycles' from independent renders (their
 spread gives its variance), Ember's the kernel reference of convergence.py.
 """

@@ -1,13 +1,14 @@
-"""Final renders (F12, `blender -b`, `bpy.ops.render.render`) and preview thumbnails:
-export -> kernel -> result. Previews use fixed preview settings and print nothing.
+"""Final renders (F12, `blender -b`, `bpy.ops.render.render`) and preview thumbnails: export ->
+kernel -> result. Previews use fixed preview settings and print nothing.
 
 One `begin_result` per view layer, `update_result` while the kernel's passes arrive (throttled so
-the display costs a bounded share of the render), one `end_result` in a `finally`: a render
-that never merges a result can crash Blender (BLENDER.md). Cancelling (`test_break()`, or
-KeyboardInterrupt under the bpy module) and the time limit stop within one kernel poll (50 ms),
-dropping the batches in flight, and keep the samples already traced. The status line shows the
-estimated relative error of the image (Film.relative_rmse_estimate on a sample of rows, within
-its own time budget). Errors reach the user through `engine.report`, warnings once each.
+the display costs a bounded share of the render), one `end_result` in a `finally`: a render that
+never merges a result can crash Blender (`write_still` segfaulted, exit 139). Cancelling
+(`test_break()`, or KeyboardInterrupt under the bpy module) and the time limit stop within one
+kernel poll (50 ms), dropping the batches in flight, and keep the samples already traced. The status
+line shows the estimated relative error of the image (Film.relative_rmse_estimate on a sample of
+rows, within its own time budget). Errors reach the user through `engine.report`, warnings once
+each.
 """
 
 from __future__ import annotations

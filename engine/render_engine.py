@@ -17,7 +17,7 @@ class EmberRenderEngine(bpy.types.RenderEngine):
     # Material, light and world thumbnails render with Ember, with preview settings (final.py).
     bl_use_preview = True
     # Run Blender's compositor and sequencer on Ember's result. The default is already on
-    # (whatever the docs say), but a render engine should say so itself (BLENDER.md).
+    # (whatever the docs say), but a render engine should say so itself.
     bl_use_postprocess = True
     # False: show the Cycles/EEVEE shader nodes (Principled, Diffuse, Emission...) that Ember's
     # exporter reads. The default True would hide them for a custom node system.
@@ -27,7 +27,8 @@ class EmberRenderEngine(bpy.types.RenderEngine):
     bl_use_eevee_viewport = True
 
     def __init__(self, *args, **kwargs) -> None:
-        # RenderEngine needs its own __init__ called with Blender's arguments (BLENDER.md).
+        # RenderEngine needs its own __init__ called with Blender's arguments: without
+        # it every render fails with a TypeError while bpy.ops.render.render() still FINISHES.
         super().__init__(*args, **kwargs)
         # One engine instance renders every view layer of a frame: warn once per message.
         self.reported_warnings: set[str] = set()

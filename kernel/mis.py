@@ -2,7 +2,7 @@
 
 The power heuristic w_a = a^beta / (a^beta + b^beta) is evaluated as 1 / (1 + (b/a)^beta), which
 stays finite and in [0, 1] for pdfs from 1e-38 to 3e38, zero and infinity (the direct form gives
-NaN when a^beta overflows or both underflow; TESTING.md section 4). beta = 1 is the balance
+NaN when a^beta overflows or both underflow). beta = 1 is the balance
 heuristic.
 """
 

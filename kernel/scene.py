@@ -4,7 +4,7 @@ Conventions (converted from Blender's exactly once, in ``engine/export``):
 - world space, metres, float64 positions; the camera looks down its local -Z with +Y up (Blender);
 - image rows run top to bottom (row 0 is the top row), columns left to right;
 - radiance in W/(m^2 sr) per RGB channel, intensities in W/sr, irradiance in W/m^2
-  (Blender light units -> these, TESTING.md section 2, happen in the engine).
+  (Blender light units -> these happen in the engine, engine/export/lights.py).
 """
 
 from __future__ import annotations

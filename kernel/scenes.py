@@ -3,7 +3,8 @@
 Z is up, as in Blender. `cornell_box` follows the seed renderer's two test cases: a light that
 covers almost the whole ceiling (where NEE alone is noisy) and several small cube lights of the
 same total power (where BSDF sampling alone is noisy). `furnace` is a closed emitting diffuse
-enclosure whose radiance has a closed form (TESTING.md section 1).
+enclosure whose radiance has a closed form, Le / (1 - rho) (Le (1 - rho^(n+2)) / (1 - rho) with
+max_bounces = n).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Bounce counting follows Cycles: ``max_bounces = n`` allows n + 1 reflections after the camera hit,
 so 0 is direct lighting only and a closed furnace gives Le (1 - rho^(n+2)) / (1 - rho)
-(TESTING.md section 1, measured with bpy 5.3).
+(measured with bpy 5.3: a camera inside an emissive diffuse sphere gives 0.75 at n = 0, rho = 0.5).
 """
 
 from __future__ import annotations

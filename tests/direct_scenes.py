@@ -5,7 +5,7 @@ above by an orthographic camera, lit by planar emitters (one-sided area lights, 
 emissive mesh polygons, which also occlude), with max_bounces = 0. The expected pixel value is
 rho E / pi with E from Lambert's polygon formula (tests/oracles.py), box-filtered over a
 sub-pixel grid of the pixel's footprint; a pixel whose camera ray hits a mesh emitter sees its
-radiance instead. Checks are z-tests with sigma from the film's own variance (TESTING.md 3).
+radiance instead. Checks are z-tests with sigma from the film's own variance.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Closed-form oracles shared by the test folders (TESTING.md section 1).
+"""Closed-form oracles shared by the test folders.
 
 Importable as `oracles` from any test (tests/conftest.py puts this folder on sys.path).
 

@@ -3,7 +3,7 @@
 Walks `depsgraph.object_instances` (objects, collection / vertex / geometry-node instances with
 their world matrices), reads each mesh datablock once (mesh.py), evaluates materials
 (materials.py), lights (lights.py), the camera (camera.py) and the world (world.py) in Cycles'
-conventions and units (TESTING.md section 2). What the kernel cannot model is approximated and
+conventions and units (lights.py has the table). What the kernel cannot model is approximated and
 reported once in `ExportResult.warnings`; what cannot be rendered at all raises `SceneError`.
 """
 

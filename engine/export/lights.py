@@ -1,4 +1,4 @@
-"""Blender lights -> kernel area, point/spot and sun lights in Cycles' units (TESTING.md 2).
+"""Blender lights -> kernel area, point/spot and sun lights in Cycles' units.
 
 Power P = colour x temperature colour x energy x 2^exposure (blender/light.cpp), times the
 light node tree's emission (its Emission node's colour x strength, 1 by default). Radiance and

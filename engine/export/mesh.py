@@ -1,7 +1,8 @@
 """Evaluated Blender geometry -> one world-space kernel `Mesh`.
 
 Each mesh datablock is triangulated and read once, with bulk `foreach_get` reads into buffers of
-the attribute's own dtype (BLENDER.md: 1M triangles in well under a second), and cached by the
+the attribute's own dtype (reads with a mismatched dtype were 4-5x slower; 1M triangles in well
+under a second), and cached by the
 evaluated datablock, so every further instance only costs a matrix product. Shading normals
 follow `Mesh.normals_domain` (POINT: vertex normals, CORNER: split/custom normals, FACE: flat,
 stored as None). World normals use the inverse transpose; a mirroring transform (det < 0)

@@ -4,7 +4,7 @@
 report, the CSV and the plots are written, and the numbers in them are sane. Oracles:
 - the Monte Carlo rate: an unbiased estimator's MSE is exactly sigma^2 / n, so n x relMSE is the
   same at every spp; a two-sample z-test with the standard errors of relMSE from its spread over
-  the (independent) pixels (Mitsuba's z-test method, TESTING.md section 3);
+  the (independent) pixels (Mitsuba's z-test method);
 - the raw numbers: the equal-ray-count table must be the log-log interpolation of the CSV's
   rows, recomputed here from the CSV alone.
 """

@@ -1,4 +1,4 @@
-"""Grazing and near-contact configurations (issue 5; TESTING.md section 4, "area -> solid angle").
+"""Grazing and near-contact configurations (issue 5).
 
 pdf_w = pdf_A d^2 / |cos theta_l| blows up when the light is seen edge-on (cos -> 0) or almost
 touched (d -> 0). Every case must stay finite and match the closed form:

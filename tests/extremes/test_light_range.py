@@ -1,6 +1,6 @@
 """Light sizes, radiance ranges and light counts at the extremes (issue 5).
 
-Oracles (TESTING.md section 1): direct lighting (max_bounces = 0) of a Lambertian plane equals
+Oracles (tests/oracles.py): direct lighting (max_bounces = 0) of a Lambertian plane equals
 rho E / pi with E from Lambert's polygon formula (tests/oracles.py), per pixel within 5 sigma of
 the film's own variance and for the image mean; the disk and sphere closed forms check the
 polygon oracle on tessellated disks and spheres first.

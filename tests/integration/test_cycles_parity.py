@@ -14,7 +14,7 @@ Statistics:
 - pooled 4x4 blocks: z = (mean_e - mean_c) / sqrt((sum var_e + sum var_c) / 16^2), two-sided
   Sidak-corrected alpha = 0.01 over all block-channels; >= 99% must pass. Pooling 16 pixels
   gives var_c about 16 (K - 1) degrees of freedom, so z is close to normal;
-- the per-pixel z-test of TESTING.md section 3 (same var_e + var_c, per pixel-channel) is
+- the per-pixel z-test of Mitsuba's render regressions (same var_e + var_c, per pixel-channel) is
   reported and must pass for >= 99% too; with var_c from only K - 1 degrees of freedom its tails
   are heavier than normal, which the 99% rule absorbs.
 Nothing is cached between runs.

@@ -193,7 +193,7 @@ ERROR_SCRIPT = textwrap.dedent(
 def test_scene_error_raises_runtime_error_without_crashing(tmp_path) -> None:
     """A scene the kernel rejects (an empty clip range, which Blender accepts) reaches the user
     through self.report({'ERROR'}), which makes render.render raise; the result is still
-    merged, so write_still does not segfault (exit 139, BLENDER.md). In a subprocess, so a
+    merged, so write_still does not segfault (exit 139). In a subprocess, so a
     crash cannot take the test run with it."""
     script = ERROR_SCRIPT.format(path=str(tmp_path / "out"))
     out = subprocess.run(

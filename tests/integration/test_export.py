@@ -3,8 +3,8 @@
 Every expected value is computed independently of the exporter: triangle areas against
 kernel.scenes.cornell_box (the same box built without Blender), instance vertices from the
 instancing matrices, normals from Blender's own normal arrays, light radiance and intensity from
-TESTING.md section 2's table, screen windows from `Camera.view_frame()` and render borders from
-Cycles' own cropped render.
+Cycles' light units (engine/export/lights.py), screen windows from `Camera.view_frame()` and
+render borders from Cycles' own cropped render.
 """
 
 from __future__ import annotations
@@ -449,7 +449,7 @@ def test_principled_mix_and_mirror_materials(scene):
     ]
 
 
-# ---- lights (TESTING.md section 2) -----------------------------------------------------------
+# ---- lights -------------------------------------------------------------------------------
 def light_scene(scene):
     sb.camera(scene)
     cube("floor")

@@ -1,6 +1,6 @@
 """Furnace tests (issue 2, criterion 1): a closed diffuse enclosure of albedo rho emitting Le.
 
-Oracle (TESTING.md section 1, Cycles' bounce convention in settings.py): with max_bounces = n every
+Oracle (tests/oracles.py, Cycles' bounce convention in settings.py): with max_bounces = n every
 point has radiance Le (1 - rho^(n+2)) / (1 - rho), whatever the enclosure's shape. With cosine BSDF
 sampling, no NEE and no Russian roulette, every sample carries exactly that value (f cos / pdf =
 rho at every bounce and every path reaches the bounce limit), so any deviation beyond float
@@ -63,7 +63,8 @@ def test_bsdf_furnace_is_exact(rho: float, bounces: int, shape: str) -> None:
 
 
 def test_closed_form_matches_documented_values() -> None:
-    """TESTING.md's figures use n + 1 reflections; ours (Cycles') n + 2: shift by one."""
+    """The classic figures count n + 1 reflections, Le (1 - rho^(n+1)) / (1 - rho); ours
+    (Cycles') n + 2: shift by one."""
     assert closed_form(0.5, 7) == pytest.approx(0.9980469, abs=1e-7)
     assert closed_form(0.8, 2) == pytest.approx(1.476, abs=1e-9)
     assert closed_form(0.8, 19) == pytest.approx(2.4769416, abs=1e-7)

@@ -2,7 +2,7 @@
 
 Oracle: the irradiance of a Lambertian polygon emitter of radiance L at a point p with normal n is
 E = (L/2) sum_i theta_i (n . u_i) (Lambert 1760; Arvo 1995, "Applications of irradiance tensors",
-eq. 2; TESTING.md section 1), after clipping the polygon to the receiver's upper half-space. The
+eq. 2), after clipping the polygon to the receiver's upper half-space. The
 receiver of albedo rho then leaves radiance rho E / pi. Pixels are box-filtered, so the expected
 pixel value is that closed form averaged over a sub-pixel grid of the pixel's footprint on the
 plane (an orthographic camera looks straight down). max_bounces = 0 with black emitters counts
@@ -225,7 +225,7 @@ def test_direct_light_matches_lambert_high_resolution(
 
 
 def test_oracle_unit_square_value() -> None:
-    """TESTING.md section 1: unit square at height 1, centred: E = 0.7522747 L."""
+    """A unit square at height 1, centred over the point: E = 0.7522747 L (the polygon formula)."""
     e = irradiance_over_radiance(SQUARE, np.zeros((1, 3)), two_sided=False)
     assert e[0] == pytest.approx(0.7522747, abs=5e-8)
 

@@ -3,7 +3,7 @@
 Oracle: the power heuristic w(a, b) = a^beta / (a^beta + b^beta) (Veach 1997, section 9.2.4) is a
 partition of unity, w(a, b) + w(b, a) = 1 whenever a + b > 0, with w = 0 when technique a cannot
 produce the sample (a = 0) and w = 1 when the other cannot (b = 0). The direct form overflows in
-float32 above ~1e19 and gives NaN when both pdfs underflow (TESTING.md section 4); the kernel's
+float32 above ~1e19 and gives NaN when both pdfs underflow; the kernel's
 ratio form must not. Where the direct form is representable it is the reference value.
 """
 

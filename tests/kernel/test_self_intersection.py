@@ -1,13 +1,13 @@
 """Ray spawning never re-hits its own surface, and thin walls do not leak (issue 2, criterion 6).
 
-embreex has no tnear: a ray starting on a surface hits it at t = 0 unless its origin is moved off
-(TESTING.md section 4). geometry.spawn offsets along the geometric normal by a bound on the float32
-rounding of the triangle (SPAWN_RELATIVE_OFFSET x its largest coordinate); hit points are float32
-from barycentrics, as the integrator computes them; PreparedScene re-centres and scales the scene
-in float64 first. Oracles: a ray leaving a triangle can never hit that triangle, nor any
-triangle of the same plane, nor (leaving outwards) any facet of a convex closed mesh; and a closed
-slab between the lights and a floor lets exactly zero light through.
-"""
+embreex has no tnear: a ray starting on a surface hits it at t = 0 unless its origin is moved off (a
+fixed 1e-4 offset self-intersected 50% of the time at 1e4 m). geometry.spawn offsets along the
+geometric normal by a bound on the float32 rounding of the triangle (SPAWN_RELATIVE_OFFSET x its
+largest coordinate); hit points are float32 from barycentrics, as the integrator computes them;
+PreparedScene re-centres and scales the scene in float64 first. Oracles: a ray leaving a triangle
+can never hit that triangle, nor any triangle of the same plane, nor (leaving outwards) any facet of
+a convex closed mesh; and a closed slab between the lights and a floor lets exactly zero light
+through."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 is the efficient one (issue 2, acceptance 4).
 
 Means: per-pixel two-sample z-test between every pair of strategies, Sidak-corrected over all
-pixel-channels (Mitsuba's render-regression method, TESTING.md section 3).
+pixel-channels (Mitsuba's render-regression method).
 Efficiency: relative MSE against a high-sample MIS reference, relMSE = mean((x - r)^2 / (r^2 +
 1e-2)) with the reference's own variance subtracted (it is independent noise that every strategy
 would otherwise share); "equal ray count" multiplies relMSE by the rays cast, since the MSE of an

@@ -1,6 +1,6 @@
 """Pearson chi^2 goodness-of-fit tests of the kernel's samplers (issue 2, criterion 3).
 
-Method of Mitsuba 3's `mitsuba.chi2` and pbrt-v4's sampling tests (TESTING.md section 3): 10^6
+Method of Mitsuba 3's `mitsuba.chi2` and pbrt-v4's sampling tests: 10^6
 samples are histogrammed on an equal-area grid; expected counts are the sampler's own pdf
 integrated over each cell (midpoint sub-sampling); cells expecting fewer than 5 samples are pooled;
 the statistic's p-value (regularised upper incomplete gamma, Numerical Recipes 3rd ed. 6.2) must

@@ -1,5 +1,5 @@
 """Sample/pdf consistency of light sampling (issue 2, criterion 3; pbrt-v4's light-sampler
-`PdfMethod` test, TESTING.md section 3).
+`PdfMethod` test).
 
 MIS is unbiased only if the pdf NEE reports when it samples a light point equals the pdf the BSDF
 strategy looks up when its ray hits that same point. With the same stored area, normal and pmf,

@@ -1,5 +1,5 @@
-"""The kernel stays independent of Blender, and the package of its folder name (STYLE.md,
-Boundaries 1, 3 and 4).
+"""The kernel stays independent of Blender, and the package of its folder name: the kernel never
+imports bpy, the add-on imports itself relatively, lower layers never import higher ones.
 
 Imports every kernel module in a fresh interpreter and checks that no Blender module was loaded
 (ruff's banned-api catches the direct imports; this catches indirect ones), that no kernel module
