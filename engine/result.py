@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kernel import Film, Scene
+from ..kernel.film import variance_of_mean
 
 # Cycles writes this depth where a camera ray hits nothing (the background).
 BACKGROUND_DEPTH = 1e10
@@ -102,20 +103,13 @@ def fill_noise(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     world = np.asarray(ctx.scene.world_radiance) if ctx.transparent else np.zeros(3)
     for r0 in range(0, h, BAND_ROWS):
         rows = slice(r0, r0 + BAND_ROWS)
-        n = count[rows]
-        inv_n = 1.0 / np.maximum(n, 1)
-        # 1 / (n (n - 1)): the sample variance's 1 / (n - 1) times the mean's 1 / n; 0 if n < 2.
-        inv_nn = np.where(n >= 2, inv_n / np.maximum(n - 1, 1), 0.0)
-        escaped = escaped_all[rows]
+        n, escaped = count[rows], escaped_all[rows]
         for c in range(3):
             s, q = total[rows, :, c], total_sq[rows, :, c]
             if world[c] != 0:
                 s = s - world[c] * escaped
                 q = q - world[c] ** 2 * escaped
-            # (n - 1) s^2 = sum_sq - n mean^2 = q - s^2 / n, clamped against cancellation.
-            spread = np.maximum(q - s * s * inv_n, 0.0)
-            spread *= inv_nn
-            np.sqrt(spread, out=out[rows, :, c], casting="same_kind")
+            np.sqrt(variance_of_mean(n, s, q), out=out[rows, :, c], casting="same_kind")
 
 
 # Rows per band of fill_noise: 32 rows of 1920 px make 0.5 MB float64 temporaries.

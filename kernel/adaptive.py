@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .film import REL_EPS, Film
+from .film import REL_EPS, Film, noise_corrected_square, sample_variance
 
 # Candidate amounts by which the shape follows the estimated relative variance: 1 = as
 # estimated, 0 = not at all (n_i proportional to 1 / sqrt(c_i): only the costs differ).
@@ -72,10 +72,8 @@ class Moments:
 
     def mean_and_variance(self) -> tuple[np.ndarray, np.ndarray]:
         """(P, 3) mean and unbiased sample variance per sample (0 where fewer than 2 samples)."""
-        n = np.maximum(self.count, 1)[:, None]
-        mean = self.sum / n
-        s2 = np.maximum(self.sum_sq - n * mean * mean, 0.0) / np.maximum(n - 1, 1)
-        return mean, np.where(self.count[:, None] >= 2, s2, 0.0)
+        n = self.count[:, None]
+        return self.sum / np.maximum(n, 1), sample_variance(n, self.sum, self.sum_sq)
 
 
 def neighbour_mean(img: np.ndarray) -> np.ndarray:
@@ -139,8 +137,9 @@ def _relative_variances_of_rows(m: Moments, h: int, w: int) -> tuple[np.ndarray,
     n = np.maximum(m.count, 1).reshape(h, w, 1)
     # One pass over the stacked channels: neighbours' mean, var of the mean, and s^2.
     nb = neighbour_mean(np.concatenate([mean, s2 / n, s2], axis=2))
-    # E[mbar^2] = mu^2 + (mean of the neighbours' var of the mean) / (neighbours), about 8.
-    inv = 1.0 / (np.maximum(nb[..., 0:3] ** 2 - nb[..., 3:6] / 8.0, 0.0) + REL_EPS)
+    # The neighbours' mean over about 8 of them (fewer at borders: the correction is approximate
+    # there, as it only keeps noise from inflating mu^2).
+    inv = 1.0 / (noise_corrected_square(nb[..., 0:3], nb[..., 3:6], 8) + REL_EPS)
     return (nb[..., 6:9] * inv).mean(axis=2).ravel(), (s2 * inv).mean(axis=2).ravel()
 
 

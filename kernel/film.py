@@ -102,11 +102,7 @@ class Film:
 
     def variance(self) -> np.ndarray:
         """(H, W, 3) variance of the mean (sample variance / n); inf where n < 2."""
-        n = self.count[:, None]
-        mean = self.sum / np.maximum(n, 1)
-        # Clamp: cancellation in sum_sq - n mean^2 can go slightly negative.
-        s2 = np.maximum(self.sum_sq - n * mean * mean, 0.0) / np.maximum(n - 1, 1)
-        var = np.where(n >= 2, s2 / np.maximum(n, 1), np.inf)
+        var = variance_of_mean(self.count[:, None], self.sum, self.sum_sq, few=np.inf)
         return self._image(var)
 
     def sample_counts(self) -> np.ndarray:
@@ -174,9 +170,7 @@ class Film:
         n = self.count.reshape(h, w)[lo:hi, :, None]
         s = self.sum.reshape(h, w, 3)[lo:hi]
         mean = s / np.maximum(n, 1)
-        # As variance(): sample variance / n, clamped (n mean^2 = s mean).
-        spread = np.maximum(self.sum_sq.reshape(h, w, 3)[lo:hi] - s * mean, 0.0)
-        var = spread / np.maximum(n * (n - 1), 1)
+        var = variance_of_mean(n, s, self.sum_sq.reshape(h, w, 3)[lo:hi])
         edges = ((int(lo == a), int(hi == b)), (0, 0), (0, 0))
         mean, var = np.pad(mean, edges, mode="edge"), np.pad(var, edges, mode="edge")
         mu2 = local_mean_square(mean, var)[1:-1]  # rows a..b-1 with their true neighbours
@@ -199,9 +193,30 @@ def box3(img: np.ndarray) -> np.ndarray:
     return sum(pad[i : i + h, j : j + w] for i in range(3) for j in range(3)) / 9.0
 
 
+def sample_variance(count, total, total_sq, few: float = 0.0) -> np.ndarray:
+    """Unbiased sample variance s^2 of each pixel's samples from their count, sum and sum of
+    squares: (sum_sq - sum^2 / n) / (n - 1), clamped at 0 (the subtraction cancels to slightly
+    below 0 for near-constant samples); `few` where n < 2. `count` broadcasts against `total`."""
+    n = np.asarray(count, np.float64)
+    spread = np.maximum(total_sq - total * total / np.maximum(n, 1), 0.0)
+    return np.where(n >= 2, spread / np.maximum(n - 1, 1), few)
+
+
+def variance_of_mean(count, total, total_sq, few: float = 0.0) -> np.ndarray:
+    """Variance of each pixel's mean, s^2 / n (sample_variance); `few` where n < 2."""
+    n = np.asarray(count, np.float64)
+    return np.where(n >= 2, sample_variance(n, total, total_sq) / np.maximum(n, 1), few)
+
+
+def noise_corrected_square(local_mean: np.ndarray, local_var: np.ndarray, k) -> np.ndarray:
+    """An estimate of mu^2 not inflated by noise, from the mean m of k pixel means and the mean
+    of their variances: E[m^2] = mu^2 + mean(var) / k, so subtract that (clamped at 0)."""
+    return np.maximum(local_mean * local_mean - local_var / k, 0.0)
+
+
 def local_mean_square(mean: np.ndarray, var_of_mean: np.ndarray) -> np.ndarray:
-    """Estimate of mu^2 per pixel that is not inflated by noise: a pixel's own x^2 overestimates
-    mu^2 by var (E[x^2] = mu^2 + var), badly so at a few samples; the 3x3 local mean m has
-    E[m^2] = mu_local^2 + sum(var)/81, so subtract that (measured: keeps the relative-RMSE
-    estimate within 15% of the truth at 4 spp on both Cornell boxes, where x^2 gave -54%)."""
-    return np.maximum(box3(mean) ** 2 - box3(var_of_mean) / 9.0, 0.0)
+    """mu^2 per pixel from its 3x3 neighbourhood (itself included): a pixel's own x^2
+    overestimates mu^2 by var (E[x^2] = mu^2 + var), badly so at a few samples (measured: keeps
+    the relative-RMSE estimate within 15% of the truth at 4 spp on both Cornell boxes, where x^2
+    gave -54%)."""
+    return noise_corrected_square(box3(mean), box3(var_of_mean), 9)
