@@ -20,7 +20,7 @@ import numpy as np
 
 from .sampling import INV_PI, square_to_cosine_hemisphere
 from .scene import MATERIAL_DIFFUSE, MATERIAL_MIRROR
-from .vec import dot, to_world
+from .vec import ALL, dot, select, to_world
 
 
 @dataclass
@@ -37,19 +37,19 @@ class Lambertian:
     is_delta = False
 
     def sample(self, si, sel, u: np.ndarray) -> BSDFSample:
-        ns = si.ns[:, sel]
+        ns = select(si.ns, sel)
         wi = to_world(square_to_cosine_hemisphere(u), ns)
         cos = dot(wi, ns)
         # f cos / pdf = albedo exactly; a direction under the geometric surface is blocked.
-        above = dot(wi, si.ng[:, sel]) > 0
-        return BSDFSample(wi, si.albedo[:, sel] * above, cos * INV_PI, False)
+        above = dot(wi, select(si.ng, sel)) > 0
+        return BSDFSample(wi, select(si.albedo, sel) * above, cos * INV_PI, False)
 
     def eval(self, si, sel, wi: np.ndarray) -> np.ndarray:
-        cos = np.maximum(dot(wi, si.ns[:, sel]), 0) * (dot(wi, si.ng[:, sel]) > 0)
-        return si.albedo[:, sel] * (cos * INV_PI)
+        cos = np.maximum(dot(wi, select(si.ns, sel)), 0) * (dot(wi, select(si.ng, sel)) > 0)
+        return select(si.albedo, sel) * (cos * INV_PI)
 
     def pdf(self, si, sel, wi: np.ndarray) -> np.ndarray:
-        return np.maximum(dot(wi, si.ns[:, sel]), 0) * INV_PI
+        return np.maximum(dot(wi, select(si.ns, sel)), 0) * INV_PI
 
 
 class Mirror:
@@ -59,10 +59,11 @@ class Mirror:
     is_delta = True
 
     def sample(self, si, sel, u: np.ndarray) -> BSDFSample:
-        ns, wo = si.ns[:, sel], si.wo[:, sel]
+        ns, wo = select(si.ns, sel), select(si.wo, sel)
         wi = 2 * dot(wo, ns) * ns - wo
-        above = dot(wi, si.ng[:, sel]) > 0
-        return BSDFSample(wi, si.albedo[:, sel] * above, np.zeros(wi.shape[1], wi.dtype), True)
+        above = dot(wi, select(si.ng, sel)) > 0
+        zero = np.zeros(wi.shape[1], wi.dtype)
+        return BSDFSample(wi, select(si.albedo, sel) * above, zero, True)
 
     def eval(self, si, sel, wi: np.ndarray) -> np.ndarray:
         return np.zeros(wi.shape)
@@ -78,7 +79,7 @@ def by_kind(kinds_present, si):
     """(bsdf, sel) for each material kind among the hits: all lanes at once when the scene has
     one kind (no partition, no gather), else the lanes of each kind."""
     if len(kinds_present) == 1:
-        yield BSDFS[kinds_present[0]], slice(None)
+        yield BSDFS[kinds_present[0]], ALL
         return
     for k in kinds_present:
         sel = np.flatnonzero(si.kind == k)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .alias import AliasTable
+from .sampler import unit_f32, unit_f64
 from .sampling import (
     INV_2PI,
     INV_4PI,
@@ -34,13 +35,14 @@ from .sampling import (
     square_to_uniform_cone,
     square_to_uniform_sphere,
 )
-from .vec import F32, dot, frame, gather, normalize
+from .vec import ALL, F32, dot, frame, gather, normalize, scatter, select
 
 KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD = 0, 1, 2, 3
 # Solid-angle sampling of triangles where they subtend between these (sr): below, area sampling
-# is as good and Arvo's trigonometry loses precision; near a hemisphere the warp degenerates
-# (pbrt-v4 Triangle::MinSphericalSampleArea / MaxSphericalSampleArea).
-MIN_SPHERICAL_AREA, MAX_SPHERICAL_AREA = 3e-4, 6.22
+# is about as good and Arvo's trigonometry loses precision in float32 (sampling.py); near a
+# hemisphere the warp degenerates (pbrt-v4 Triangle::MaxSphericalSampleArea). pbrt's lower
+# bound is 3e-4 sr, for float64-exact sampling.
+MIN_SPHERICAL_AREA, MAX_SPHERICAL_AREA = 1e-2, 6.22
 # ... and only where longest_edge^2 > SPHERICAL_NEARNESS * distance_to_plane^2 (see _spherical).
 # Measured on the large-light Cornell box (32 px, 256 spp, one thread): vs area sampling, MIS
 # relMSE -30% at +45% CPU for 1, 4 or 16 (equal efficiency); NEE alone 5x more efficient.
@@ -126,18 +128,14 @@ class TriangleEmitters:
         g = gather(self.table, idx)
         p0, e1, e2, ng = g[self.P0], g[self.E1], g[self.E2], g[self.NG]
         b = square_to_triangle(u)
-        near, sph = self._spherical(p, p0, e1, e2, ng, g[self.EDGE2])
+        spherical, sph = self._spherical(p, p0, e1, e2, ng, g[self.EDGE2])
         omega = np.ones(p.shape[1], F32)
-        if near.size:
-            a, bb, c, om = sph
-            chosen = (om > MIN_SPHERICAL_AREA) & (om < MAX_SPHERICAL_AREA)
-            near, a, bb, c, om = near[chosen], a[:, chosen], bb[:, chosen], c[:, chosen], om[chosen]
-            w = square_to_spherical_triangle(u[:, near], a, bb, c, om)
-            b[:, near] = ray_triangle_barycentrics(p[:, near], w, p0[:, near], e1[:, near],
-                                                   e2[:, near])  # fmt: skip
-            omega[near] = om
-        spherical = np.zeros(p.shape[1], bool)
-        spherical[near] = True
+        if sph is not None:
+            lanes, (a, bb, c, om) = sph
+            w = square_to_spherical_triangle(select(u, lanes), a, bb, c, om)
+            bs = ray_triangle_barycentrics(*(select(x, lanes) for x in (p, p0, e1, e2)), w)
+            scatter(b, lanes, np.where(spherical[lanes], bs, select(b, lanes)))
+            omega[lanes] = np.where(spherical[lanes], om, 1)
         q = p0 + b[0] * e1 + b[1] * e2
         wi, dist = normalize(q - p)
         cos_l = -dot(wi, ng)
@@ -152,22 +150,33 @@ class TriangleEmitters:
         out.put(sel, wi, dist, gather(self.radiance, idx), pdf, ok, target_offset=offset)
 
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:
-        return np.take(self.pmf32, idx, mode="wrap")
+        return gather(self.pmf32, idx)
 
     def _spherical(self, p, p0, e1, e2, ng, edge2):
-        """The lanes where a triangle is near enough to consider sampling it by solid angle,
-        and its spherical triangle there (lanes with a solid angle in [MIN_SPHERICAL_AREA,
-        MAX_SPHERICAL_AREA] use it). As Cycles does (light/triangle.h, triangle_light_sample),
-        only where the triangle is large for its distance: farther away 1/d^2 hardly varies
-        over it, and area sampling is as good at a third of the cost."""
+        """Which lanes sample their triangle by solid angle, (N,) bool, and the spherical
+        triangles of the lanes considered: (lanes, (a, b, c, omega)), or None. As Cycles
+        (light/triangle.h, triangle_light_sample), a triangle is considered only where it is
+        large for its distance (longest edge^2 > SPHERICAL_NEARNESS x distance to its plane^2):
+        farther away 1/d^2 hardly varies over it, and area sampling is as good at a third of
+        the cost; it is used where its solid angle lies in [MIN, MAX]_SPHERICAL_AREA. When
+        most lanes are near, all are computed (cheaper than gathering the near ones)."""
+        n = p.shape[1]
+        spherical = np.zeros(n, bool)
         if not self.solid_angle:
-            return np.zeros(0, np.int64), None
+            return spherical, None
         plane = dot(p - p0, ng)
-        near = np.flatnonzero(edge2 > SPHERICAL_NEARNESS * plane * plane)
-        if near.size == 0:
-            return near, None
-        v0 = p0[:, near]
-        return near, spherical_triangle(p[:, near], v0, v0 + e1[:, near], v0 + e2[:, near])
+        near = edge2 > SPHERICAL_NEARNESS * plane * plane
+        count = int(np.count_nonzero(near))
+        if count == 0:
+            return spherical, None
+        lanes = ALL if count > n // 2 else np.flatnonzero(near)
+        v0, v1, v2 = select(p0, lanes), select(e1, lanes), select(e2, lanes)
+        sph = spherical_triangle(select(p, lanes), v0, v0 + v1, v0 + v2)
+        om = sph[3]
+        spherical[lanes] = (
+            select(near, lanes) & (om > MIN_SPHERICAL_AREA) & (om < MAX_SPHERICAL_AREA)
+        )
+        return spherical, (lanes, sph)
 
     def pdf(self, idx: np.ndarray, p_from: np.ndarray, dist: np.ndarray, cos_l: np.ndarray):
         """(N,) NEE pdf of reaching emitter `idx` from p_from at distance `dist` with cosine
@@ -177,13 +186,12 @@ class TriangleEmitters:
         denom = np.abs(cos_l) * g[self.AREA]
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             pdf = np.where(denom > 0, pmf * dist * dist / denom, np.inf)
-            near, sph = self._spherical(
+            spherical, sph = self._spherical(
                 p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG], g[self.EDGE2]
             )
-            if near.size:
-                om = sph[3]
-                chosen = (om > MIN_SPHERICAL_AREA) & (om < MAX_SPHERICAL_AREA)
-                pdf[near[chosen]] = pmf[near[chosen]] / om[chosen]
+            if sph is not None:
+                lanes, (_, _, _, om) = sph
+                pdf[lanes] = np.where(spherical[lanes], select(pmf, lanes) / om, pdf[lanes])
         return pdf
 
 
@@ -225,28 +233,31 @@ class PointEmitters:
 
     def spot(self, idx, w_from_light: np.ndarray) -> np.ndarray:
         """(N,) spot cone attenuation of lights idx for directions leaving them (1 for points)."""
-        cos_half = self.cos_half.take(idx)
+        cos_half = gather(self.cos_half, idx)
         cos_a = dot(w_from_light, gather(self.axis, idx))
         edge = np.where(
-            self.has_smooth.take(idx), smoothstep((cos_a - cos_half) * self.inv_smooth.take(idx)), 1
+            gather(self.has_smooth, idx),
+            smoothstep((cos_a - cos_half) * gather(self.inv_smooth, idx)),
+            1,
         )
         return np.where(cos_half <= -1, 1, np.where(cos_a > cos_half, edge, 0)).astype(F32)
 
     def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
         c = gather(self.position, idx)
-        r = self.radius.take(idx)
+        r = gather(self.radius, idx)
         to_p, d = normalize(p - c)
-        pmf = self.pmf.take(idx).astype(F32)
+        pmf = gather(self.pmf, idx).astype(F32)
         wi, dist = normalize(c - p)
         pdf = pmf.copy()
         le = gather(self.emission, idx) / np.where(r > 0, 1, np.maximum(d * d, F32(1e-30)))
-        disk, sphere = self.is_disk.take(idx), self.is_sphere.take(idx)
-        if disk.any():
-            s = np.flatnonzero(disk)
-            wi[:, s], dist[s], pdf[s] = _sample_disk(p[:, s], c[:, s], to_p[:, s], r[s], u[:, s])
-        if sphere.any():
-            s = np.flatnonzero(sphere)
-            wi[:, s], dist[s], pdf[s] = _sample_sphere(p[:, s], c[:, s], d[s], r[s], u[:, s])
+        disk, sphere = gather(self.is_disk, idx), gather(self.is_sphere, idx)
+        for mask, shape_sampler, axis in ((disk, _sample_disk, to_p), (sphere, _sample_sphere, d)):
+            if mask.any():
+                s = ALL if mask.all() else np.flatnonzero(mask)
+                pick = (select(x, s) for x in (p, c, axis, r, u))
+                w, dist_s, pdf_s = shape_sampler(*pick)
+                scatter(wi, s, w)
+                dist[s], pdf[s] = dist_s, pdf_s
         pdf = np.where(r > 0, pdf * pmf, pmf)
         le = le * self.spot(idx, -wi)
         ok = (d > 0) & (pdf > 0) & np.isfinite(pdf) & (le.max(axis=0) > 0)
@@ -274,15 +285,15 @@ class PointEmitters:
     def pdf_of_direction(self, k, o, d, t) -> np.ndarray:
         """NEE pdf (incl. selection) of direction d from o reaching light k at distance t."""
         c = gather(self.position, k)
-        r = self.radius.take(k)
+        r = gather(self.radius, k)
         to_o, dist = normalize(o - c)
-        pmf = self.pmf.take(k).astype(F32)
+        pmf = gather(self.pmf, k).astype(F32)
         inside = dist <= r
         cone = one_minus_cos_from_sin2((r * r) / np.maximum(dist * dist, F32(1e-30)))
         sphere_pdf = np.where(inside, INV_4PI, INV_2PI / np.maximum(cone, F32(1e-30)))
         cos_l = np.abs(dot(to_o, d))
         disk_pdf = t * t / np.maximum(np.pi * r * r * cos_l, F32(1e-30))
-        return np.where(self.is_disk.take(k), disk_pdf, sphere_pdf).astype(F32) * pmf
+        return np.where(gather(self.is_disk, k), disk_pdf, sphere_pdf).astype(F32) * pmf
 
 
 def _sample_disk(p, c, to_p, r, u):
@@ -366,12 +377,12 @@ class SunEmitters:
 
     def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
         axis = gather(self.direction, idx)
-        one_minus = self.one_minus_cos.take(idx)
-        soft = self.soft.take(idx)
+        one_minus = gather(self.one_minus_cos, idx)
+        soft = gather(self.soft, idx)
         s, t = frame(axis)
         local = square_to_uniform_cone(u, one_minus)
         wi = np.where(soft, local[0] * s + local[1] * t + local[2] * axis, axis)
-        pmf = self.pmf.take(idx).astype(F32)
+        pmf = gather(self.pmf, idx).astype(F32)
         pdf = np.where(soft, pmf * (INV_2PI / np.where(soft, one_minus, 1)), pmf)
         out.put(sel, wi, DISTANT, gather(self.emission, idx), pdf, pdf > 0, is_delta=~soft)
 
@@ -447,9 +458,15 @@ class LightSampler:
         self.kinds_present = [int(k) for k in present]
         self.single_entry = not self.empty and int((self.pmf > 0).sum()) == 1
 
+    def pick_uniform(self, bits: np.ndarray) -> np.ndarray:
+        """The uniform that picks a light, from the sampler's bits: 24 bits (float32) leave the
+        alias table's fractional part 12 bits up to 4096 entries; above, all 32 in float64
+        (with 1e6 lights, 24 bits would quantise each light's acceptance to 6%)."""
+        return unit_f32(bits) if self.pmf.size <= 4096 else unit_f64(bits)
+
     def sample(self, p: np.ndarray, u: np.ndarray, u_pick: np.ndarray | None) -> LightSample:
         """One light sample for each (3, N) shading point: u (2, N) for the point on the light,
-        u_pick (N,) float64 for the choice of light (None when the scene has one light)."""
+        u_pick (N,) for the choice of light (None when the scene has one light)."""
         n = p.shape[1]
         out = LightSample.empty(n)
         if u_pick is None:
@@ -459,12 +476,12 @@ class LightSampler:
         if len(self.kinds_present) == 1:
             # One kind of light (the common case): no partition, no gather of the inputs.
             kind = self.by_kind[self.kinds_present[0]]
-            kind.sample(out, slice(None), p, self.local.take(entry), u)
+            kind.sample(out, slice(None), p, gather(self.local, entry), u)
             return out
-        kinds = self.kind.take(entry)
+        kinds = gather(self.kind, entry)
         for k in self.kinds_present:
             sel = np.flatnonzero(kinds == k)
             if sel.size:
-                idx = self.local.take(entry[sel])
+                idx = gather(self.local, entry[sel])
                 self.by_kind[k].sample(out, sel, p[:, sel], idx, u[:, sel])
         return out

@@ -84,7 +84,9 @@ class PreparedScene:
         self.radiance_scale = r_scale = radiance_scale(scene, frame)
         mesh, mats = scene.mesh, scene.materials
         corners = (mesh.vertices[mesh.triangles] - frame.centre) * frame.scale
-        self.tris = Triangles.from_corners(corners)
+        self.tris = tris = Triangles.from_corners(corners)
+        # What a hit reads, gathered by one call: p0, e1, e2, ng, spawn offset (13, T).
+        self.tri_table = np.concatenate([tris.p0, tris.e1, tris.e2, tris.ng, tris.offset[None]])
         self.accel = Accel(corners)
         self.material = mesh.material_ids.astype(np.int64)
         self.normals = (

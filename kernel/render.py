@@ -151,7 +151,7 @@ class Renderer:
                 waiting = True
                 submit()
             elif nxt is not False:
-                inflight.append(pool.submit(trace_batch, self.prepared, *nxt))
+                inflight.append(pool.submit(trace_batch, self.prepared, *nxt, self.adaptive))
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())

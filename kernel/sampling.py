@@ -117,12 +117,9 @@ def square_to_spherical_triangle(u: np.ndarray, a, b, c, omega: np.ndarray) -> n
     (SampleSphericalTriangle); omega, given, saves the interior angles beta and gamma: only
     alpha's cosine and sine are needed (the angles sum to pi + omega, Girard).
 
-    Computed in float64 and returned in a's precision: in float32 the arc from a to c' of a
-    triangle of 4e-4 sr (cos b' = 0.99985) lost 3e-4 of its length in sin b', enough for a
-    chi^2 test at 1e6 samples to fail; the corners' own float32 rounding moves the triangle by
-    only ~1e-7 of its direction."""
-    dtype = a.dtype
-    u, a, b, c, omega = (np.asarray(x, np.float64) for x in (u, a, b, c, omega))
+    In the inputs' precision. float32 is exact enough above lights.MIN_SPHERICAL_AREA (1e-2 sr):
+    below ~1e-3 sr, sin b' = sqrt(1 - cos^2 b') of the short arc from a to c' loses ~3e-4 of its
+    length and a chi^2 test at 1e6 samples fails (measured at 4e-4 sr)."""
     n_ab, n_ca = _unit(_cross(a, b)), _unit(_cross(c, a))
     cos_a = np.clip(-dot(n_ab, n_ca), -1, 1)
     sin_a = np.sqrt(np.maximum(0, 1 - cos_a * cos_a))
@@ -147,10 +144,10 @@ def square_to_spherical_triangle(u: np.ndarray, a, b, c, omega: np.ndarray) -> n
     one_minus_t = u[1] * (0.5 * dot(chord, chord))
     cos_t = 1 - one_minus_t
     sin_t = np.sqrt(np.maximum(0, one_minus_t * (2 - one_minus_t)))
-    return (cos_t * b + sin_t * _unit(cp - dot(cp, b) * b)).astype(dtype)
+    return cos_t * b + sin_t * _unit(cp - dot(cp, b) * b)
 
 
-def ray_triangle_barycentrics(o, w, v0, e1, e2) -> np.ndarray:
+def ray_triangle_barycentrics(o, v0, e1, e2, w) -> np.ndarray:
     """(2, N) barycentrics (b1, b2) where rays o + t w meet the planes of triangles
     (v0, v0 + e1, v0 + e2) (Moller-Trumbore), clamped into the triangle; the centroid for rays
     parallel to it."""

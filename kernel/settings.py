@@ -49,8 +49,12 @@ class RenderSettings:
     seed: int = 0
     sampler: Pattern = "sobol"
     russian_roulette: bool = True
-    rr_min_depth: int = 3
-    rr_rule: RouletteRule = "pbrt"
+    # Chosen by efficiency, 1 / (time x relMSE), at 64 spp with Sobol on the Cornell boxes and
+    # a closed emissive room (large light, small lights, room; lower is better, relative to
+    # PBRT's rule from vertex 3): Cycles' rule from vertex 5: 0.78, 1.00, 0.33; from 3: 0.90,
+    # 1.01, 0.62; from 8: 0.83, 1.09, 0.30; PBRT's rule from vertex 2: 1.19, 1.13, 1.41.
+    rr_min_depth: int = 5
+    rr_rule: RouletteRule = "cycles"
     batch_size: int = 1 << 16
     threads: int = 2
     time_limit: float = 0.0

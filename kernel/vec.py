@@ -55,9 +55,43 @@ def to_world(local: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 
 def gather(table: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """Columns `index` of a (k, T) table: (k, N). mode="wrap" skips the bounds check (every
-    index is a valid row id here), ~1.5x faster than the default."""
-    return np.take(table, index, axis=-1, mode="wrap")
+    """Columns `index` of a (k, T) table, (k, N), or elements of a (T,) one. Row by row, with
+    mode="wrap" (no bounds check: every index is a valid column here): on 2-D float32 arrays
+    np.take(axis=-1) was 2x and a[:, index] 6x slower than the rows' 1-D takes (numpy 2.5)."""
+    if table.ndim == 1:
+        return table.take(index, mode="wrap")
+    out = np.empty(table.shape[:-1] + index.shape, table.dtype)
+    for k in range(table.shape[0]):
+        table[k].take(index, out=out[k], mode="wrap")
+    return out
+
+
+ALL = slice(None)  # every lane: `select` and `scatter` then neither copy nor index
+
+
+def select(a: np.ndarray, lanes) -> np.ndarray:
+    """The lanes `lanes` (an index array, or ALL) of a (k, N) or (N,) array."""
+    return a if lanes is ALL else gather(a, lanes)
+
+
+def scatter(dst: np.ndarray, lanes, src) -> None:
+    """dst[..., lanes] = src, row by row (3x faster than 2-D fancy assignment)."""
+    if dst.ndim == 1 or lanes is ALL:
+        dst[..., lanes] = src
+        return
+    src = np.broadcast_to(src, dst.shape[:-1] + (np.shape(lanes)[0],))
+    for k in range(dst.shape[0]):
+        dst[k][lanes] = src[k]
+
+
+def scatter_add(dst: np.ndarray, lanes: np.ndarray, src: np.ndarray) -> None:
+    """dst[..., lanes] += src for distinct lanes, row by row (fancy += with repeated indices
+    would drop all but one of them: callers pass each lane once)."""
+    if dst.ndim == 1:
+        dst[lanes] += src
+        return
+    for k in range(dst.shape[0]):
+        dst[k][lanes] += src[k]
 
 
 def max3(a: np.ndarray) -> np.ndarray:

@@ -55,7 +55,7 @@ def square_to_spherical_triangle(u, p, v0, v1, v2):
     """Barycentrics (N, 2) of directions sampled uniformly in solid angle."""
     a, b, c, omega = spherical_triangle(p.T, v0.T, v1.T, v2.T)
     w = sampling.square_to_spherical_triangle(u.T, a, b, c, omega)
-    return ray_triangle_barycentrics(p.T, w, v0.T, (v1 - v0).T, (v2 - v0).T).T
+    return ray_triangle_barycentrics(p.T, v0.T, (v1 - v0).T, (v2 - v0).T, w).T
 
 
 SAMPLES = 1_000_000
@@ -77,7 +77,7 @@ DISCRETE_CASES = ["alias-1e-8..1e8", "alias-1e-30..1e30", "alias-with-zeros"]
 SPHERICAL_TRIANGLES = {
     "sph-tri-big": ((-1.0, -1.0, 0.5), (2.0, -1.0, 0.5), (-1.0, 2.0, 0.5)),
     "sph-tri-oblique": ((0.2, 0.1, 0.3), (3.0, 0.5, 0.2), (0.5, 0.4, 2.5)),
-    "sph-tri-small": ((0.0, 0.0, 3.0), (0.09, 0.0, 3.0), (0.0, 0.08, 3.05)),
+    "sph-tri-small": ((0.0, 0.0, 3.0), (0.47, 0.0, 3.0), (0.0, 0.42, 3.05)),  # 1.06e-2 sr
 }
 ALL_CASES = [*SPHERICAL_CASES, "triangle", *SPHERICAL_TRIANGLES, *DISCRETE_CASES]
 # Sidak: the family-wise false-failure rate of the whole file is ALPHA.
