@@ -83,7 +83,7 @@ def test_report_csv_and_plots_are_written(run) -> None:
     assert rep.report(pickle.loads(pickle.dumps(res))) == text
 
 
-def test_error_falls_as_one_over_spp(run) -> None:
+def test_error_falls_at_least_as_one_over_spp(run) -> None:
     res, _ = run
     for scene in ("cornell_large",):  # small lights: BSDF sampling's 4-spp error is heavy-tailed
         for s in STRATS:
@@ -92,10 +92,12 @@ def test_error_falls_as_one_over_spp(run) -> None:
             )
             mse = [r.rel_mse for r in rows]
             assert all(a > b for a, b in zip(mse, mse[1:], strict=False)), (scene, s, mse)
+            # spp x relMSE is constant for independent samples; Ember's default Sobol pattern
+            # converges faster (measured: relMSE / 8 from 4 to 16 spp), never slower.
             lo, hi = rows[0], rows[-1]
             diff = lo.spp * lo.rel_mse - hi.spp * hi.rel_mse
             sigma = math.hypot(lo.spp * lo.rel_mse_se, hi.spp * hi.rel_mse_se)
-            assert abs(diff) < Z_MAX * sigma, (
+            assert diff > -Z_MAX * sigma, (
                 scene,
                 s,
                 [(r.spp, r.rel_mse, r.rel_mse_se) for r in rows],
