@@ -209,7 +209,7 @@ def reference(name: str, cfg: Config, log: Callable[[str], None] = print) -> Ref
             return Reference(z["mean"], z["var"], int(z["spp"]), float(z["seconds"]), z["cost"])
     log(f"reference {key}: rendering {cfg.reference_spp} spp ...")
     settings = settings_for(DEFAULT_STRATEGY, cfg.reference_spp, seed_for(name, "ref"), cfg)
-    film = render(SCENES[name](cfg.resolution), settings)
+    film = render(SCENES[name](cfg.resolution), settings, track_cost=True)
     cost = (film.cost_sum / np.maximum(film.count, 1)).reshape(film.height, film.width)
     ref = Reference(film.mean(), film.variance(), cfg.reference_spp, film.stats["seconds"], cost)
     path.parent.mkdir(parents=True, exist_ok=True)

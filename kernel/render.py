@@ -45,10 +45,15 @@ class Renderer:
 
     prepared: a PreparedScene of this scene to reuse instead of building one (typically
     `other.with_camera(scene.camera)`, as the viewport does for view moves and resolutions).
+    track_cost: fill film.cost_sum (rays per sample); by default only with a noise target.
     """
 
     def __init__(
-        self, scene: Scene, settings: RenderSettings, prepared: PreparedScene | None = None
+        self,
+        scene: Scene,
+        settings: RenderSettings,
+        prepared: PreparedScene | None = None,
+        track_cost: bool | None = None,
     ) -> None:
         t0 = time.perf_counter()
         self.scene = scene
@@ -57,6 +62,9 @@ class Renderer:
         rows, cols = scene.camera.film_shape
         self.film = Film(rows, cols)
         self.adaptive = settings.noise_target > 0
+        # Rays per sample of each pixel (film.cost_sum): adaptive sampling weighs pixels by it;
+        # otherwise only on request (benchmarks), as counting it is a scatter per ray kind.
+        self.track_cost = self.adaptive if track_cost is None else track_cost
         # The odd-indexed half of the pilot, for adaptive.py's cross-validation.
         self.pilot = min(settings.adaptive_min_samples, settings.samples)
         self.pilot_half = Film(rows, cols) if self.adaptive else None
@@ -151,7 +159,7 @@ class Renderer:
                 waiting = True
                 submit()
             elif nxt is not False:
-                inflight.append(pool.submit(trace_batch, self.prepared, *nxt, self.adaptive))
+                inflight.append(pool.submit(trace_batch, self.prepared, *nxt, self.track_cost))
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())
@@ -261,9 +269,11 @@ def render(
     scene: Scene,
     settings: RenderSettings | None = None,
     should_stop: Callable[[], bool] | None = None,
+    track_cost: bool | None = None,
 ) -> Film:
-    """Render `scene` to completion, or until should_stop() or the time limit; return the film."""
-    renderer = Renderer(scene, settings or RenderSettings())
+    """Render `scene` to completion, or until should_stop() or the time limit; return the film
+    (track_cost: see Renderer)."""
+    renderer = Renderer(scene, settings or RenderSettings(), track_cost=track_cost)
     for _ in renderer.passes(should_stop):
         pass
     return renderer.film
