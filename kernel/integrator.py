@@ -279,12 +279,15 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs) 
 
 def russian_roulette(ps: PreparedScene, si: SurfaceInteraction) -> SurfaceInteraction:
     """The interactions whose paths go on past this vertex: those within the bounce limit
-    (beyond it a vertex only collects emission; Cycles counts bounces the same way) that survive
-    Russian roulette. Roulette (PBRT 4e section 14.1.6), from vertex rr_min_depth on, before the
-    vertex is shaded as in Cycles (path_state.h): survive with q = min(1, max(beta)) (PBRT's
-    rule) or min(1, sqrt(max(beta))) (Cycles'), the survivors' throughput divided by q."""
+    (beyond it a vertex only collects emission; Cycles counts bounces the same way), at a
+    surface that reflects, that survive Russian roulette. Roulette (PBRT 4e section 14.1.6),
+    from vertex rr_min_depth on, before the vertex is shaded as in Cycles (path_state.h):
+    survive with q = min(1, max(beta)) (PBRT's rule) or min(1, sqrt(max(beta))) (Cycles'),
+    the survivors' throughput divided by q."""
     st = ps.settings
-    go_on = si.depth < st.max_bounces + 1
+    # Within the bounce limit, and not at a black surface (an emitter of albedo 0, say): its
+    # NEE and BSDF sample would be 0.
+    go_on = (si.depth < st.max_bounces + 1) & (max3(si.albedo) > 0)
     if st.russian_roulette:
         judged = np.flatnonzero(go_on & (si.depth >= st.rr_min_depth))
         if judged.size:

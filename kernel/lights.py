@@ -27,7 +27,6 @@ from .sampling import (
     INV_2PI,
     INV_4PI,
     one_minus_cos_from_sin2,
-    ray_triangle_barycentrics,
     spherical_triangle,
     square_to_concentric_disk,
     square_to_spherical_triangle,
@@ -128,16 +127,21 @@ class TriangleEmitters:
         g = gather(self.table, idx)
         p0, e1, e2, ng = g[self.P0], g[self.E1], g[self.E2], g[self.NG]
         b = square_to_triangle(u)
+        wi, dist = normalize(p0 + b[0] * e1 + b[1] * e2 - p)
         spherical, sph = self._spherical(p, p0, e1, e2, ng, g[self.EDGE2])
         omega = np.ones(p.shape[1], F32)
         if sph is not None:
+            # Solid-angle lanes: the sampled direction, and the distance to the triangle's
+            # plane along it (the point lies in the triangle by construction).
             lanes, (a, bb, c, om) = sph
+            use = spherical[lanes]
             w = square_to_spherical_triangle(select(u, lanes), a, bb, c, om)
-            bs = ray_triangle_barycentrics(*(select(x, lanes) for x in (p, p0, e1, e2)), w)
-            scatter(b, lanes, np.where(spherical[lanes], bs, select(b, lanes)))
-            omega[lanes] = np.where(spherical[lanes], om, 1)
-        q = p0 + b[0] * e1 + b[1] * e2
-        wi, dist = normalize(q - p)
+            n = select(ng, lanes)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = dot(select(p0, lanes) - select(p, lanes), n) / dot(w, n)
+            scatter(wi, lanes, np.where(use, w, select(wi, lanes)))
+            dist[lanes] = np.where(use, t, dist[lanes])
+            omega[lanes] = np.where(use, om, 1)
         cos_l = -dot(wi, ng)
         facing = np.where(g[self.TWO_SIDED] > 0, np.abs(cos_l), cos_l)
         # A light seen edge-on has pdf -> inf and contribution -> 0: rejected, not divided by 0.
@@ -145,7 +149,7 @@ class TriangleEmitters:
         pmf = self.pmf_of(idx)
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             pdf = np.where(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
-        ok &= np.isfinite(pdf) & (pdf > 0)
+        ok &= np.isfinite(pdf) & (pdf > 0) & np.isfinite(dist)
         offset = g[self.OFFSET] / np.maximum(np.abs(cos_l), F32(1e-2))
         out.put(sel, wi, dist, gather(self.radiance, idx), pdf, ok, target_offset=offset)
 

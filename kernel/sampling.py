@@ -145,19 +145,3 @@ def square_to_spherical_triangle(u: np.ndarray, a, b, c, omega: np.ndarray) -> n
     cos_t = 1 - one_minus_t
     sin_t = np.sqrt(np.maximum(0, one_minus_t * (2 - one_minus_t)))
     return cos_t * b + sin_t * _unit(cp - dot(cp, b) * b)
-
-
-def ray_triangle_barycentrics(o, v0, e1, e2, w) -> np.ndarray:
-    """(2, N) barycentrics (b1, b2) where rays o + t w meet the planes of triangles
-    (v0, v0 + e1, v0 + e2) (Moller-Trumbore), clamped into the triangle; the centroid for rays
-    parallel to it."""
-    s1 = _cross(w, e2)
-    div = dot(s1, e1)
-    inv = 1 / np.where(div != 0, div, 1)
-    s = o - v0
-    b1 = np.clip(dot(s, s1) * inv, 0, 1)
-    b2 = np.clip(dot(w, _cross(s, e1)) * inv, 0, 1)
-    total = b1 + b2
-    scale = np.where(total > 1, 1 / np.where(total > 0, total, 1), 1)
-    bary = np.stack([b1 * scale, b2 * scale])
-    return np.where(div != 0, bary, np.asarray(1 / 3, bary.dtype))

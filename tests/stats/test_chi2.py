@@ -23,7 +23,7 @@ from chi2 import Cap, gamma_q, histogram, integrate_cells, pearson_chi2, sidak
 
 from ember.kernel import sampling
 from ember.kernel.alias import AliasTable
-from ember.kernel.sampling import ray_triangle_barycentrics, spherical_triangle
+from ember.kernel.sampling import spherical_triangle
 from ember.kernel.vec import frame, to_world
 
 
@@ -49,6 +49,26 @@ def coordinate_frame(n: np.ndarray):
 
 def spherical_triangle_area(p, v0, v1, v2):
     return sampling.spherical_triangle_area(p.T, v0.T, v1.T, v2.T)
+
+
+def dotc(a, b):
+    return (a * b).sum(axis=0)
+
+
+def ray_triangle_barycentrics(o, v0, e1, e2, w) -> np.ndarray:
+    """(2, N) barycentrics (b1, b2) where rays o + t w meet the planes of triangles
+    (v0, v0 + e1, v0 + e2) (Moller-Trumbore), clamped into the triangle; the centroid for rays
+    parallel to it."""
+    s1 = np.cross(w, e2, axis=0)
+    div = dotc(s1, e1)
+    inv = 1 / np.where(div != 0, div, 1)
+    s = o - v0
+    b1 = np.clip(dotc(s, s1) * inv, 0, 1)
+    b2 = np.clip(dotc(w, np.cross(s, e1, axis=0)) * inv, 0, 1)
+    total = b1 + b2
+    scale = np.where(total > 1, 1 / np.where(total > 0, total, 1), 1)
+    bary = np.stack([b1 * scale, b2 * scale])
+    return np.where(div != 0, bary, np.asarray(1 / 3, bary.dtype))
 
 
 def square_to_spherical_triangle(u, p, v0, v1, v2):
