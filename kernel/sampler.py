@@ -13,7 +13,8 @@ Two patterns:
   (Cycles' sobol_burley.h uses it). Each set takes Sobol dimensions 0..3 (Joe & Kuo 2008
   direction numbers) of its own shuffled index, so sets are decorrelated; pixels by hashing.
   The shuffled index is masked to the next power of two of the sample count, so the first 2^k
-  samples of a pixel are always a (0, k, 2)-net in each pair of dimensions 0/1 and 2/3.
+  samples of a pixel are always a (0, k, 2)-net in a set's dimensions 0 and 1 (where the stages
+  put their 2D choices) and stratified in each dimension alone.
 - "independent": a hash of (pixel, sample, set, dimension): plain Monte Carlo, for comparison.
 
 All arithmetic is uint32 on 1-D arrays (the lanes of a wavefront); numbers come out as float32
