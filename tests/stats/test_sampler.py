@@ -168,9 +168,7 @@ def test_sobol_converges_faster_than_monte_carlo(integrand: str) -> None:
     f, truth = (smooth, smooth_integral()) if integrand == "smooth" else (disk, DISK_INTEGRAL)
     counts = np.array([16, 32, 64, 128, 256])
     slope_sobol = np.polyfit(np.log(counts), np.log(rmse_curve("sobol", f, truth, counts)), 1)[0]
-    slope_mc = np.polyfit(
-        np.log(counts), np.log(rmse_curve("independent", f, truth, counts)), 1
-    )[0]
+    slope_mc = np.polyfit(np.log(counts), np.log(rmse_curve("independent", f, truth, counts)), 1)[0]
     print(f"{integrand}: slope Sobol {slope_sobol:.2f}, independent {slope_mc:.2f}")
     assert abs(slope_mc + 0.5) < 0.1  # the control: Monte Carlo's rate
     assert slope_sobol < -0.5 - 0.2  # clearly steeper (Owen: -1.5 smooth, ~-0.75 on an edge)
