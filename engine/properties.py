@@ -220,6 +220,7 @@ def preview_settings(scene) -> RenderSettings:
         max_bounces=PREVIEW_MAX_BOUNCES,
         batch_size=PREVIEW_BATCH_SIZE,
         threads=render_threads(scene.render),
+        workers="threads",  # a thumbnail cannot wait for worker processes to start
     )
 
 
@@ -227,7 +228,15 @@ def viewport_settings(scene) -> RenderSettings:
     """The scene's settings for the Rendered viewport: its own sample count, no time limit and
     no noise target (the viewport refines until Viewport Samples; a new view restarts it)."""
     settings = render_settings(scene, scene.frame_current)
-    return replace(settings, samples=scene.ember.viewport_samples, time_limit=0.0, noise_target=0.0)
+    # Threads: the view's renders share one prepared scene and restart on every edit, which
+    # worker processes (each with its own copy of the scene) would have to rebuild.
+    return replace(
+        settings,
+        samples=scene.ember.viewport_samples,
+        time_limit=0.0,
+        noise_target=0.0,
+        workers="threads",
+    )
 
 
 def viewport_pixel_size(render, preferences) -> int:

@@ -21,17 +21,16 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
 
 import numpy as np
 
 from .adaptive import DecisionCancelled, Moments, allocation_from_pilot, samples_to_add
 from .film import Film
-from .integrator import trace_batch
 from .prepare import PreparedScene
 from .scene import Scene
 from .settings import RenderSettings
+from .workers import batch_executor
 
 BARRIER = None  # work-stream marker: wait until every batch so far is splatted
 # Largest factor by which the image's samples grow in one adaptive round: the prediction of k
@@ -144,7 +143,7 @@ class Renderer:
         work = self._adaptive_work() if self.adaptive else self._uniform_work()
         inflight: deque = deque()
         waiting = False  # at a barrier: submit nothing until the in-flight batches are splatted
-        pool = self._pool = ThreadPoolExecutor(st.threads)
+        pool = self._pool = batch_executor(self.prepared, st, self.track_cost)
 
         def submit() -> None:
             nonlocal waiting
@@ -159,7 +158,7 @@ class Renderer:
                 waiting = True
                 submit()
             elif nxt is not False:
-                inflight.append(pool.submit(trace_batch, self.prepared, *nxt, self.track_cost))
+                inflight.append(pool.submit(*nxt))
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())
@@ -189,9 +188,7 @@ class Renderer:
                 if stop_requested():
                     break
         finally:
-            # Never wait for batches still tracing: a cancel returns within one poll. They finish
-            # in the background holding their own references to the prepared scene.
-            pool.shutdown(wait=False, cancel_futures=True)
+            pool.shutdown(wait=False)  # never wait for batches still tracing
         self.film.stats["rel_rmse_estimate"] = self.film.relative_rmse_estimate()
         self.prepared.close()
 

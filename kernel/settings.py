@@ -13,6 +13,7 @@ from typing import Literal
 Strategy = Literal["mis", "nee", "bsdf"]
 Pattern = Literal["sobol", "independent"]
 RouletteRule = Literal["pbrt", "cycles"]
+Workers = Literal["auto", "threads", "processes"]
 Heuristic = Literal["power", "balance"]
 LightSampling = Literal["solid_angle", "area"]
 
@@ -31,7 +32,9 @@ class RenderSettings:
     russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
         surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
     batch_size: paths traced together; bounds memory (about 1 kB per path).
-    threads: worker threads; each traces whole batches (numpy and embree release the GIL).
+    threads: how many batches trace at once, on threads of this process or worker processes.
+    workers: "threads", "processes" (each with its own copy of the scene: scales past the GIL,
+        costs a start-up of about half a second), or "auto" (workers.py says when).
     time_limit: seconds; no new batch starts after it (0 = none). The film keeps what is done.
     noise_target: relative RMSE the whole image should reach (0 = off; Film.relative_rmse_estimate
         measures it). Samples then go where they reduce it most, up to `samples` per pixel
@@ -57,6 +60,7 @@ class RenderSettings:
     rr_rule: RouletteRule = "cycles"
     batch_size: int = 1 << 16
     threads: int = 2
+    workers: Workers = "auto"
     time_limit: float = 0.0
     noise_target: float = 0.0
     adaptive_min_samples: int = 16
@@ -78,6 +82,10 @@ class RenderSettings:
             raise ValueError("mis_power must be in (0, 16]")
         if self.sampler not in ("sobol", "independent"):
             raise ValueError(f"sampler must be 'sobol' or 'independent', not {self.sampler!r}")
+        if self.workers not in ("auto", "threads", "processes"):
+            raise ValueError(
+                f"workers must be 'auto', 'threads' or 'processes', not {self.workers!r}"
+            )
         if self.rr_rule not in ("pbrt", "cycles"):
             raise ValueError(f"rr_rule must be 'pbrt' or 'cycles', not {self.rr_rule!r}")
         if self.batch_size < 1 or self.threads < 1:

@@ -30,6 +30,7 @@ from ember.kernel.integrator import BatchResult
 
 # The module, not the function ember.kernel.render that the package exports under its name.
 render_module = importlib.import_module("ember.kernel.render")
+workers_module = importlib.import_module("ember.kernel.workers")
 
 RES = 48
 BRIGHT = 50.0
@@ -59,8 +60,10 @@ def synthetic_batch(ps, pixel: np.ndarray, sample: np.ndarray, track_cost=False)
 
 
 def image_mean_z(seed: int, monkeypatch, sampler: str = "independent") -> tuple[float, dict]:
-    monkeypatch.setattr(render_module, "trace_batch", synthetic_batch)
-    settings = RenderSettings(samples=4096, noise_target=0.2, seed=seed, sampler=sampler)
+    monkeypatch.setattr(workers_module, "trace_batch", synthetic_batch)
+    settings = RenderSettings(
+        samples=4096, noise_target=0.2, seed=seed, sampler=sampler, workers="threads"
+    )
     renderer = Renderer(scenes.cornell_box("large", RES), settings)
     for _ in renderer.passes():
         pass

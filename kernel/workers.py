@@ -1,0 +1,223 @@
+"""Where batches are traced: threads of this process, or worker processes.
+
+Threads share one prepared scene. numpy and Embree release the GIL inside their loops, but the
+Python between those calls holds it: 26% of a batch on the Cornell box (py-spy --gil), which
+caps threads near 1 / 0.26 = 3.8x one thread whatever the core count. A worker process holds
+its own copy of the scene and is limited by cores and memory bandwidth only.
+
+Workers are plain interpreters started with `sys.executable` (Python under the bpy module,
+Blender's bundled Python inside Blender and in `blender -b`), running a bootstrap that imports
+this kernel package from its folder under a private name: inside Blender the add-on's package
+(bl_ext.<repo>.ember) exists only in Blender's own interpreter, so nothing is pickled by class
+or function name. Parent and workers exchange plain arrays over a localhost connection: the
+scene's fields once, then batches of (pixel, sample) and their results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import secrets
+import socket
+import subprocess
+import sys
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from multiprocessing.connection import Client, Connection, answer_challenge, deliver_challenge
+from pathlib import Path
+
+from . import scene as scene_module
+from .integrator import BatchResult, trace_batch
+from .prepare import PreparedScene
+from .settings import RenderSettings
+
+KERNEL_DIR = Path(__file__).resolve().parent
+_PRIVATE_NAME = "_ember_worker_kernel"
+_BOOTSTRAP = f"""
+import importlib.util, sys
+kernel, address, key = sys.argv[1], sys.argv[2], bytes.fromhex(sys.argv[3])
+spec = importlib.util.spec_from_file_location(
+    "{_PRIVATE_NAME}", kernel + "/__init__.py", submodule_search_locations=[kernel])
+module = importlib.util.module_from_spec(spec)
+sys.modules["{_PRIVATE_NAME}"] = module
+spec.loader.exec_module(module)
+from {_PRIVATE_NAME}.workers import serve
+host, port = address.rsplit(":", 1)
+serve((host, int(port)), key)
+"""
+START_SECONDS = 60.0  # a worker that has not connected by then failed to start
+
+
+class ThreadBatches:
+    """Batches traced by threads sharing the prepared scene."""
+
+    def __init__(self, prepared: PreparedScene, threads: int, track_cost: bool) -> None:
+        self.prepared, self.track_cost = prepared, track_cost
+        self.pool = ThreadPoolExecutor(threads)
+
+    def submit(self, pixel, sample) -> Future:
+        return self.pool.submit(trace_batch, self.prepared, pixel, sample, self.track_cost)
+
+    def shutdown(self, wait: bool) -> None:
+        # Never wait for batches still tracing unless asked: a cancel returns within one poll;
+        # they finish in the background holding their own references to the prepared scene.
+        self.pool.shutdown(wait=wait, cancel_futures=True)
+
+
+class ProcessBatches:
+    """Batches traced by worker processes, each with its own prepared scene. At most one batch
+    per worker is in flight (the renderer keeps `workers` batches in flight)."""
+
+    def __init__(self, scene, settings: RenderSettings, workers: int, track_cost: bool):
+        self.track_cost = track_cost
+        key = secrets.token_bytes(16)
+        server = socket.create_server(("127.0.0.1", 0))  # localhost only
+        server.settimeout(START_SECONDS)
+        host, port = server.getsockname()[:2]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        argv = [sys.executable, "-c", _BOOTSTRAP, str(KERNEL_DIR), f"{host}:{port}", key.hex()]
+        self.procs = [subprocess.Popen(argv, env=env) for _ in range(workers)]
+        wire = scene_to_wire(scene), dataclasses.asdict(settings)
+        self.conns = []
+        try:
+            for _ in range(workers):
+                conn = _accept(server, key, self.procs)
+                conn.send(wire)
+                self.conns.append(conn)
+        except BaseException:
+            for proc in self.procs:
+                proc.kill()
+            raise
+        finally:
+            server.close()
+        self.idle = list(range(workers))
+        self.queue: list = []
+        self.lock = threading.Lock()
+        self.readers = [
+            threading.Thread(target=self._read, args=(k,), daemon=True) for k in range(workers)
+        ]
+        self.pending: dict[int, Future] = {}
+        for reader in self.readers:
+            reader.start()
+
+    def submit(self, pixel, sample) -> Future:
+        future: Future = Future()
+        with self.lock:
+            self.queue.append((future, pixel, sample))
+            self._dispatch()
+        return future
+
+    def _dispatch(self) -> None:
+        while self.idle and self.queue:
+            k = self.idle.pop()
+            future, pixel, sample = self.queue.pop(0)
+            if not future.set_running_or_notify_cancel():
+                self.idle.append(k)
+                continue
+            self.pending[k] = future
+            self.conns[k].send(("batch", pixel, sample, self.track_cost))
+
+    def _read(self, k: int) -> None:
+        conn = self.conns[k]
+        while True:
+            try:
+                reply = conn.recv()
+            except (EOFError, OSError):
+                reply = RuntimeError("an Ember worker process ended")
+            with self.lock:
+                future = self.pending.pop(k, None)
+                if not isinstance(reply, Exception):
+                    self.idle.append(k)
+                    self._dispatch()
+            if future is not None:
+                if isinstance(reply, Exception):
+                    future.set_exception(reply)
+                else:
+                    future.set_result(BatchResult(*reply))
+            if isinstance(reply, Exception):
+                return
+
+    def shutdown(self, wait: bool) -> None:
+        """Stop the workers: let the batches in flight finish (wait) or end them now."""
+        with self.lock:
+            for future, _, _ in self.queue:
+                future.cancel()
+            self.queue.clear()
+        for proc, conn in zip(self.procs, self.conns, strict=True):
+            try:
+                conn.send(("stop",))
+            except OSError:
+                pass
+            if not wait:
+                proc.kill()
+        for proc in self.procs:
+            proc.wait()
+        for conn in self.conns:
+            conn.close()
+
+
+def _accept(server: socket.socket, key: bytes, procs) -> Connection:
+    """The next worker's authenticated connection (the handshake of multiprocessing's
+    Listener.accept); a clear error if the workers do not start."""
+    try:
+        sock, _ = server.accept()
+    except OSError as exc:
+        codes = [p.poll() for p in procs]
+        raise RuntimeError(f"Ember: worker processes failed to start (exit codes {codes})") from exc
+    sock.settimeout(None)
+    conn = Connection(sock.detach())
+    deliver_challenge(conn, key)
+    answer_challenge(conn, key)
+    return conn
+
+
+def serve(address, key: bytes) -> None:
+    """A worker's loop: the scene once, then batches until told to stop."""
+    conn = Client(address, authkey=key)
+    wire, settings = conn.recv()
+    prepared = PreparedScene(scene_from_wire(wire), RenderSettings(**settings))
+    while True:
+        message = conn.recv()
+        if message[0] == "stop":
+            return
+        _, pixel, sample, track_cost = message
+        try:
+            res = trace_batch(prepared, pixel, sample, track_cost)
+            conn.send(tuple(getattr(res, f.name) for f in dataclasses.fields(res)))
+        except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
+            conn.send(RuntimeError(f"{type(exc).__name__}: {exc}"))
+
+
+# ---- the scene as plain data ----------------------------------------------------------------
+_PARTS = ("camera", "mesh", "materials", "area_lights", "point_lights", "sun_lights")
+
+
+def scene_to_wire(scene) -> dict:
+    """The Scene as nested dicts of arrays and numbers (no kernel classes in the pickle)."""
+    wire = {name: dataclasses.asdict(getattr(scene, name)) for name in _PARTS}
+    wire["world_radiance"] = scene.world_radiance
+    return wire
+
+
+def scene_from_wire(wire: dict):
+    """The Scene scene_to_wire describes, built (and validated) with this kernel's classes."""
+    classes = {f.name: f.type for f in dataclasses.fields(scene_module.Scene)}
+    parts = {
+        name: getattr(scene_module, classes[name].split(".")[-1])(**wire[name]) for name in _PARTS
+    }
+    return scene_module.Scene(**parts, world_radiance=wire["world_radiance"])
+
+
+# With more batches at once than this, "auto" traces them in worker processes: measured on the
+# Cornell box (2 cores), threads reach ... of processes' throughput at 2 (see benchmarks).
+AUTO_THREAD_LIMIT = 2
+
+
+def batch_executor(prepared: PreparedScene, settings: RenderSettings, track_cost: bool):
+    """Threads or worker processes for the renderer's batches (settings.workers)."""
+    processes = settings.workers == "processes" or (
+        settings.workers == "auto" and settings.threads > AUTO_THREAD_LIMIT
+    )
+    if processes:
+        return ProcessBatches(prepared.scene, prepared.settings, settings.threads, track_cost)
+    return ThreadBatches(prepared, settings.threads, track_cost)

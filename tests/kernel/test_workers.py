@@ -1,0 +1,61 @@
+"""Batches traced in worker processes (kernel/workers.py) give the image threads give, bit for
+bit (the sampler keys every number on pixel, sample and seed), report a worker that dies as an
+error, stop at once on a cancel, and leave no process behind."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ember.kernel import Renderer, RenderSettings, render, scenes
+from ember.kernel.workers import ProcessBatches, scene_from_wire, scene_to_wire
+
+SIZE = 24
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return scenes.cornell_box("small", SIZE)
+
+
+def test_the_scene_crosses_as_plain_arrays(scene) -> None:
+    again = scene_from_wire(scene_to_wire(scene))
+    np.testing.assert_array_equal(again.mesh.vertices, scene.mesh.vertices)
+    np.testing.assert_array_equal(again.materials.emission, scene.materials.emission)
+    assert again.camera.screen_window == scene.camera.screen_window
+
+
+def test_processes_render_the_image_threads_render(scene) -> None:
+    settings = RenderSettings(samples=6, threads=2, batch_size=1000, seed=4)
+    by_threads = render(scene, replace(settings, workers="threads"))
+    by_processes = render(scene, replace(settings, workers="processes"))
+    np.testing.assert_array_equal(by_processes.sum, by_threads.sum)
+    np.testing.assert_array_equal(by_processes.count, by_threads.count)
+    np.testing.assert_array_equal(by_processes.depth_sum, by_threads.depth_sum)
+    assert by_processes.stats["rays"] == by_threads.stats["rays"]
+
+
+def test_a_worker_that_dies_fails_its_batch_with_a_clear_error(scene) -> None:
+    pool = ProcessBatches(scene, RenderSettings(), workers=1, track_cost=False)
+    try:
+        pool.procs[0].kill()
+        future = pool.submit(np.arange(10), np.zeros(10, np.int64))
+        with pytest.raises(RuntimeError, match="worker process ended"):
+            future.result(timeout=30)
+    finally:
+        pool.shutdown(wait=False)
+
+
+def test_a_cancel_ends_the_workers_at_once(scene) -> None:
+    settings = RenderSettings(samples=10_000, threads=2, workers="processes", batch_size=1 << 18)
+    renderer = Renderer(scene, settings)
+    t0 = time.perf_counter()
+    for _ in renderer.passes(should_stop=lambda: time.perf_counter() - t0 > 2.0):
+        pass
+    stopped = time.perf_counter()
+    procs = renderer._pool.procs
+    assert all(p.poll() is not None for p in procs)  # killed, not left running
+    assert stopped - t0 < 2.0 + 1.0
