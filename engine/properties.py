@@ -44,6 +44,16 @@ PATTERNS = (
     ),
 )
 
+PIXEL_FILTERS = (
+    ("BOX", "Box", "Each sample lands uniformly within its pixel: sharpest, most aliased"),
+    ("GAUSSIAN", "Gaussian", "A Gaussian bell: smooth, slightly soft"),
+    (
+        "BLACKMAN_HARRIS",
+        "Blackman-Harris",
+        "Cycles' default: smooth edges, little blur",
+    ),
+)
+
 HEURISTICS = (
     ("POWER", "Power", "Weights proportional to pdf to the power Beta (Veach's choice: 2)"),
     ("BALANCE", "Balance", "Weights proportional to each technique's pdf (Power, Beta = 1)"),
@@ -115,6 +125,21 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         description="Where in each pixel and direction samples go",
         items=PATTERNS,
         default="SOBOL",
+    )
+    pixel_filter_type: EnumProperty(
+        name="Pixel Filter",
+        description="How samples around a pixel make its value (as Cycles' Film > Pixel Filter)",
+        items=PIXEL_FILTERS,
+        default="BLACKMAN_HARRIS",
+    )
+    filter_width: FloatProperty(
+        name="Width",
+        description="Pixel filter width in pixels: smaller is crisper, larger softer",
+        default=1.5,
+        min=0.01,
+        max=10.0,
+        soft_max=3.0,
+        subtype="PIXEL",
     )
     use_animated_seed: BoolProperty(
         name="Animated Seed",
@@ -260,6 +285,8 @@ def render_settings(scene, frame: int = 0) -> RenderSettings:
         mis_power=props.beta,
         seed=max(seed, 0),
         sampler=props.sampling_pattern.lower(),
+        pixel_filter=props.pixel_filter_type.lower(),
+        filter_width=props.filter_width,
         russian_roulette=props.use_russian_roulette,
         batch_size=props.batch_size,
         threads=render_threads(scene.render),

@@ -100,7 +100,13 @@ class EMBER_RENDER_PT_film(EmberPanel, bpy.types.Panel):
 
     def draw(self, context) -> None:
         layout = split(self.layout)
-        layout.prop(context.scene.render, "film_transparent", text="Transparent")
+        props = context.scene.ember
+        col = layout.column()
+        col.prop(props, "pixel_filter_type", text="Pixel Filter")
+        sub = col.column()
+        sub.active = props.pixel_filter_type != "BOX" or props.filter_width != 1.0
+        sub.prop(props, "filter_width")
+        col.prop(context.scene.render, "film_transparent", text="Transparent")
 
 
 class EMBER_RENDER_PT_performance(EmberPanel, bpy.types.Panel):

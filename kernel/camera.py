@@ -1,10 +1,11 @@
 """Camera rays in Blender's conventions (looks down local -Z, +Y up; Cycles' blender/camera.cpp).
 
-Pixels are box-filtered: each sample is uniform over its pixel. The thin lens follows PBRT 4th ed.
-section 5.2.3: lens point on a disk of `aperture_radius`, aimed at the plane z = -focus_distance.
-Clipping is along the view axis, as Blender defines clip_start / clip_end. Rays come out in the
-kernel frame (prepare.Frame), as (3, N) float32 rows; they are built in float64 (the camera may
-sit far outside the scene the frame is fitted to).
+Pixel filters by filter importance sampling (PixelFilter: box, Gaussian, Blackman-Harris, as
+Cycles; the box of width 1 puts each sample uniformly in its pixel). The thin lens follows PBRT
+4th ed. section 5.2.3: lens point on a disk of `aperture_radius`, aimed at the plane
+z = -focus_distance. Clipping is along the view axis, as Blender defines clip_start / clip_end.
+Rays come out in the kernel frame (prepare.Frame), as (3, N) float32 rows; they are built in
+float64 (the camera may sit far outside the scene the frame is fitted to).
 """
 
 from __future__ import annotations
@@ -17,17 +18,27 @@ from .vec import F32
 
 
 def generate_rays(
-    cam: Camera, frame, pixel: np.ndarray, u_pixel: np.ndarray, u_lens: np.ndarray | None
+    cam: Camera,
+    frame,
+    pixel: np.ndarray,
+    u_pixel: np.ndarray,
+    u_lens: np.ndarray | None,
+    pixel_filter: PixelFilter | None = None,
 ):
     """Rays for film pixels `pixel` (N,) (row-major in the film, row 0 at the top).
 
-    u_pixel, u_lens: (2, N) uniforms (u_lens None without depth of field). Returns origins and
-    unit directions (3, N) float32 and tmax (N,) float32 in the kernel frame.
+    u_pixel, u_lens: (2, N) uniforms (u_lens None without depth of field); pixel_filter: where
+    around its pixel a sample goes (None: uniform over the pixel, the box of width 1). Returns
+    origins and unit directions (3, N) float32 and tmax (N,) float32 in the kernel frame.
     """
     rows, cols = cam.film_shape
     cx, cy = (0, 0) if cam.crop is None else cam.crop[:2]
-    x = cx + (pixel % cols) + u_pixel[0].astype(np.float64)
-    y = cy + (pixel // cols) + u_pixel[1].astype(np.float64)
+    if pixel_filter is None or (pixel_filter.kind == "box" and pixel_filter.width == 1):
+        dx, dy = u_pixel[0].astype(np.float64), u_pixel[1].astype(np.float64)
+    else:
+        dx, dy = 0.5 + pixel_filter.offsets(u_pixel[0]), 0.5 + pixel_filter.offsets(u_pixel[1])
+    x = cx + (pixel % cols) + dx
+    y = cy + (pixel // cols) + dy
     x0, x1, y0, y1 = cam.screen_window
     sx = x0 + (x / cam.width) * (x1 - x0)
     sy = y1 - (y / cam.height) * (y1 - y0)
@@ -71,3 +82,54 @@ def camera_depth(cam: Camera, frame, p: np.ndarray) -> np.ndarray:
     eye = (m[:3, 3] - frame.centre) * frame.scale
     rel = p.astype(np.float64) - eye[:, None]
     return (forward @ rel) / frame.scale
+
+
+class PixelFilter:
+    """Where in and around its pixel a camera sample goes: filter importance sampling, as
+    Cycles (scene/film.cpp filter_table, kernel/camera/camera.h): offsets from the pixel centre
+    are drawn along x and y independently from the 1D filter (a separable 2D filter), so every
+    sample weighs 1 and the film stays one sum per pixel, unbiased for the filtered image.
+    Filters and widths as Cycles': box over [-w/2, w/2]; Gaussian exp(-2 (6 v / (3 w))^2) over
+    [-3w/2, 3w/2]; Blackman-Harris (4 terms) over [-w, w]; w the user's width in pixels."""
+
+    # Nodes of the piecewise-linear CDF the offsets invert (trapezoid rule): a coarser table
+    # of the inverse CDF itself, linearly interpolated, failed chi^2 in the steep tails.
+    NODES = 1 << 16
+
+    def __init__(self, kind: str = "box", width: float = 1.0) -> None:
+        if kind not in ("box", "gaussian", "blackman_harris"):
+            raise ValueError(f"pixel filter must be box, gaussian or blackman_harris, not {kind!r}")
+        if not (0.01 <= width <= 10.0):
+            raise ValueError("pixel filter width must be in [0.01, 10] pixels")
+        self.kind, self.width = kind, float(width)
+        self.cdf = self.nodes = None
+        if kind != "box":
+            self.nodes = np.linspace(-self.radius, self.radius, self.NODES + 1)
+            f = self.profile(self.nodes)
+            cdf = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]))])
+            self.cdf = cdf / cdf[-1]
+
+    def profile(self, v: np.ndarray) -> np.ndarray:
+        """The (unnormalised) 1D filter at offsets v (pixels), 0 outside its support."""
+        w = self.width
+        if self.kind == "box":
+            return np.where(np.abs(v) <= w / 2, 1.0, 0.0)
+        if self.kind == "gaussian":
+            s = 3 * w
+            x = v * (6.0 / s)
+            return np.where(np.abs(v) <= s / 2, np.exp(-2.0 * x * x), 0.0)
+        s = 2 * w
+        x = 2 * np.pi * (v / s + 0.5)
+        bh = 0.35875 - 0.48829 * np.cos(x) + 0.14128 * np.cos(2 * x) - 0.01168 * np.cos(3 * x)
+        return np.where(np.abs(v) <= s / 2, bh, 0.0)
+
+    @property
+    def radius(self) -> float:
+        return {"box": 0.5, "gaussian": 1.5, "blackman_harris": 1.0}[self.kind] * self.width
+
+    def offsets(self, u: np.ndarray) -> np.ndarray:
+        """Offsets from the pixel centre, in pixels, for uniforms u (any shape)."""
+        u = np.asarray(u, np.float64)
+        if self.cdf is None:
+            return self.width * (u - 0.5)
+        return np.interp(u, self.cdf, self.nodes)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .accel import Accel
-from .camera import generate_rays
+from .camera import PixelFilter, generate_rays
 from .geometry import Triangles, scene_bounds, unit_scale
 from .lights import LightSampler, PointEmitters, SunEmitters, TriangleEmitters, WorldEmitter
 from .sampler import Sampler
@@ -80,6 +80,7 @@ class PreparedScene:
         self.sampler = Sampler(settings.sampler, settings.seed, settings.samples)
         self.mis_power = settings.mis_exponent
         self.has_lens = scene.camera.aperture_radius > 0
+        self.pixel_filter = PixelFilter(settings.pixel_filter, settings.filter_width)
         self.frame = frame = scene_frame(scene)
         self.radiance_scale = r_scale = radiance_scale(scene, frame)
         mesh, mats = scene.mesh, scene.materials
@@ -167,7 +168,9 @@ class PreparedScene:
         return view
 
     def camera_rays(self, pixel: np.ndarray, u_pixel: np.ndarray, u_lens: np.ndarray | None):
-        return generate_rays(self.scene.camera, self.frame, pixel, u_pixel, u_lens)
+        return generate_rays(
+            self.scene.camera, self.frame, pixel, u_pixel, u_lens, self.pixel_filter
+        )
 
     def close(self) -> None:
         """Nothing to release explicitly (kept for callers)."""

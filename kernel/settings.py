@@ -14,6 +14,7 @@ Strategy = Literal["mis", "nee", "bsdf"]
 Pattern = Literal["sobol", "independent"]
 RouletteRule = Literal["pbrt", "cycles"]
 Workers = Literal["auto", "threads", "processes"]
+PixelFilterKind = Literal["box", "gaussian", "blackman_harris"]
 Heuristic = Literal["power", "balance"]
 LightSampling = Literal["solid_angle", "area"]
 
@@ -29,6 +30,8 @@ class RenderSettings:
         triangle's solid angle uniformly where it is large (Arvo 1995), which removes the
         1/d^2 noise near big lights; "area" samples its area uniformly, as the seed renderer did.
     sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
+    pixel_filter / filter_width: the film's pixel filter and its width in pixels (camera.py;
+        Cycles defaults to Blackman-Harris 1.5, the kernel to the box of width 1).
     russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
         surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
     batch_size: paths traced together; bounds memory (about 1 kB per path).
@@ -51,6 +54,8 @@ class RenderSettings:
     light_sampling: LightSampling = "solid_angle"
     seed: int = 0
     sampler: Pattern = "sobol"
+    pixel_filter: PixelFilterKind = "box"
+    filter_width: float = 1.0
     russian_roulette: bool = True
     # Chosen by efficiency, 1 / (time x relMSE), at 64 spp with Sobol on the Cornell boxes and
     # a closed emissive room (large light, small lights, room; lower is better, relative to

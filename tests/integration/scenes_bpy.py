@@ -237,6 +237,12 @@ def world_only(scene, colour=(0.4, 0.55, 0.8), strength: float = 1.0, resolution
     return objs
 
 
+def box_filter(scene) -> None:
+    """The kernel's default pixel filter, the box of width 1 (Ember's own is Cycles' default,
+    Blackman-Harris 1.5), so renders through Blender compare pixel by pixel with the kernel's."""
+    scene.ember.pixel_filter_type, scene.ember.filter_width = "BOX", 1.0
+
+
 def depsgraph():
     """The evaluated depsgraph of the current view layer (a viewport-mode depsgraph)."""
     return bpy.context.evaluated_depsgraph_get()

@@ -94,6 +94,11 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
     props.batch_size, props.time_limit = 4096, 2.5
     ember_engine.render.threads_mode, ember_engine.render.threads = "FIXED", 3
     props.noise_target, props.adaptive_min_samples = 0.03125, 12  # float32-exact
+    props.sampling_pattern, props.pixel_filter_type, props.filter_width = (
+        "INDEPENDENT",
+        "GAUSSIAN",
+        2.0,
+    )
     st = properties.render_settings(ember_engine, frame=10)
     assert st == RenderSettings(
         samples=5,
@@ -108,6 +113,9 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
         time_limit=2.5,
         noise_target=0.03125,
         adaptive_min_samples=12,
+        sampler="independent",
+        pixel_filter="gaussian",
+        filter_width=2.0,
     )
     props.use_animated_seed = True
     assert properties.render_settings(ember_engine, frame=10).seed == 17

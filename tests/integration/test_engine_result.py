@@ -60,6 +60,7 @@ def top_half_plane(scene, size=16, transparent=False):
     scene.render.resolution_percentage = 100
     scene.render.film_transparent = transparent
     scene.ember.samples = 4
+    scenes_bpy.box_filter(scene)  # the edge stays on a pixel boundary: exact rows on each side
     layer = scene.view_layers[0]
     layer.use_pass_z = layer.use_pass_normal = True
     return scene
@@ -118,6 +119,7 @@ def region_z(image: np.ndarray, film, rows: slice, cols: slice) -> np.ndarray:
 def test_render_border_renders_its_region_of_the_frame(ember_engine, tmp_path) -> None:
     width, height, spp = 32, 24, 16
     scene = cornell_box.build(resolution=(width, height), samples=spp)
+    scenes_bpy.box_filter(scene)  # compared pixel by pixel with box-filtered kernel renders
     r = scene.render
     r.use_border, r.use_crop_to_border = True, False
     r.border_min_x, r.border_max_x, r.border_min_y, r.border_max_y = 0.25, 0.75, 0.5, 1.0
@@ -141,6 +143,7 @@ def test_render_border_renders_its_region_of_the_frame(ember_engine, tmp_path) -
 def test_resolution_percentage(ember_engine, tmp_path) -> None:
     spp = 16
     scene = cornell_box.build(resolution=(40, 24), samples=spp)
+    scenes_bpy.box_filter(scene)  # compared pixel by pixel with box-filtered kernel renders
     scene.render.resolution_percentage = 50
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.render.filepath = str(tmp_path / "half")

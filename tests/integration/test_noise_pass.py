@@ -62,6 +62,7 @@ def assert_is_standard_error(noise: np.ndarray, film) -> None:
 
 def cornell_with_noise_pass(size: int, spp: int, seed: int = 0):
     scene = cornell_box.build(resolution=size, samples=spp)
+    scenes_bpy.box_filter(scene)  # compared pixel by pixel with box-filtered kernel renders
     scene.ember.seed = seed
     scene.view_layers[0].ember.use_pass_noise = True
     return scene
@@ -155,6 +156,7 @@ def compositor_with_render_layers(scene):
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # compositing_node_group, until 6.0
 def test_noise_reaches_the_compositor(ember_engine, captured, tmp_path) -> None:
     scene = cornell_box.build(resolution=16, samples=8)
+    scenes_bpy.box_filter(scene)  # compared pixel by pixel with box-filtered kernel renders
     tree, layers, output = compositor_with_render_layers(scene)
     assert "Noise" not in [s.name for s in layers.outputs if s.enabled]
     scene.view_layers[0].ember.use_pass_noise = True  # its update re-declares the passes
@@ -206,6 +208,7 @@ def test_status_line_shows_the_noise_estimate(ember_engine, captured, monkeypatc
     monkeypatch.setattr(final.Status, "text", spy)
     size = 24
     scene = cornell_box.build(resolution=size, samples=8)
+    scenes_bpy.box_filter(scene)  # compared pixel by pixel with box-filtered kernel renders
     scene.ember.batch_size = size * size
     scene.render.threads_mode, scene.render.threads = "FIXED", 1  # one sample per pixel each
     bpy.ops.render.render()
