@@ -68,7 +68,7 @@ SCENES = {
 }
 
 
-def configure_cycles(scene, samples: int, seed: int) -> None:
+def configure_cycles(scene, samples: int, seed: int, pixel_filter=("BOX", 1.0)) -> None:
     """Cycles settings that make its image an unbiased estimate comparable to Ember's."""
     scene.render.engine = "CYCLES"
     c = scene.cycles
@@ -85,8 +85,8 @@ def configure_cycles(scene, samples: int, seed: int) -> None:
     for name in ("diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces"):
         setattr(c, name, MAX_BOUNCES)
     c.transparent_max_bounces = MAX_BOUNCES
-    c.pixel_filter_type = "BOX"
-    c.filter_width = 1.0  # each sample uniform in its pixel, as Ember's camera
+    # The box of width 1 puts each sample uniformly in its pixel, the kernel's default.
+    c.pixel_filter_type, c.filter_width = pixel_filter
     r = scene.render
     r.threads_mode, r.threads = "FIXED", 2
     r.film_transparent = False
@@ -112,11 +112,11 @@ def read_exr(path) -> np.ndarray:
     return px.reshape(h, w, 4)[::-1, :, :3].astype(np.float64)
 
 
-def render_cycles(scene, budget: Budget, tmp_path) -> np.ndarray:
+def render_cycles(scene, budget: Budget, tmp_path, pixel_filter=("BOX", 1.0)) -> np.ndarray:
     """(K, H, W, 3) Cycles images, one per seed."""
     images = []
     for seed in range(budget.cycles_seeds):
-        configure_cycles(scene, budget.cycles_samples, seed)
+        configure_cycles(scene, budget.cycles_samples, seed, pixel_filter)
         scene.render.filepath = str(tmp_path / f"cycles_{seed}.exr")
         bpy.ops.render.render(write_still=True)
         images.append(read_exr(scene.render.filepath))
@@ -229,6 +229,32 @@ def test_cycles_parity(scene, tmp_path, name):
 @pytest.mark.parametrize("name", list(SCENES))
 def test_cycles_parity_converged(scene, tmp_path, name):
     check(run_parity(scene, name, SLOW, tmp_path))
+
+
+@pytest.mark.parametrize(("kind", "width"), [("BLACKMAN_HARRIS", 1.5), ("GAUSSIAN", 1.0)])
+def test_pixel_filters_match_cycles(scene, tmp_path, kind, width):
+    """Filter importance sampling with Cycles' filters and widths: the Cornell box's edges
+    (walls against the open front, the boxes) are blurred as Cycles blurs them."""
+    sb.cornell_box(scene, "emissive", FAST.resolution)
+    result = export_scene(sb.depsgraph())
+    settings = RenderSettings(
+        samples=FAST.ember_samples,
+        max_bounces=MAX_BOUNCES,
+        seed=2,
+        pixel_filter=kind.lower(),
+        filter_width=width,
+    )
+    film = render(result.scene, settings)
+    cycles = render_cycles(scene, FAST, tmp_path, (kind, width))
+    parity = compare(film.mean(), film.variance(), cycles, FAST.cycles_samples)
+    print("\n" + parity.report(f"cornell, {kind} {width}"))
+    check(parity)
+    # ... and a different filter is told apart: the box against Cycles' filter fails.
+    boxed = render(
+        result.scene, RenderSettings(samples=FAST.ember_samples, max_bounces=MAX_BOUNCES)
+    )
+    with pytest.raises(AssertionError):
+        check(compare(boxed.mean(), boxed.variance(), cycles, FAST.cycles_samples))
 
 
 def test_parity_statistics_measure_a_two_percent_error(scene, tmp_path):
