@@ -63,13 +63,16 @@ def configure_cycles(
 
 
 def configure_ember(scene, spp: int, seed: int, threads: int, bounces: int = MAX_BOUNCES) -> None:
-    """Ember's defaults (MIS power 2, Russian roulette) with this spp, seed and thread count."""
+    """Ember's defaults (MIS power 2, Sobol, Russian roulette) with this spp, seed and thread
+    count, unbiased and filtered as Cycles is configured: box filter of width 1, no clamping."""
     if not hasattr(bpy.types.Scene, "ember"):
         ember.register()
     scene.render.engine = "EMBER"
     e = scene.ember
     e.samples, e.seed, e.use_animated_seed = spp, seed, False
     e.max_bounces, e.time_limit = bounces, 0.0
+    e.pixel_filter_type, e.filter_width = "BOX", 1.0
+    e.clamp_direct = e.clamp_indirect = 0.0
     _common(scene, threads)  # Blender's render threads, which Ember and Cycles both use
 
 

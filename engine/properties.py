@@ -167,6 +167,24 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         ),
         default=True,
     )
+    clamp_direct: FloatProperty(
+        name="Direct Light",
+        description=(
+            "Limit the direct light of each sample (0 = off). Biased: fewer fireflies, less light"
+        ),
+        default=0.0,
+        min=0.0,
+        soft_max=100.0,
+    )
+    clamp_indirect: FloatProperty(
+        name="Indirect Light",
+        description=(
+            "Limit the indirect light of each sample (0 = off). Biased: fewer fireflies, less light"
+        ),
+        default=10.0,
+        min=0.0,
+        soft_max=100.0,
+    )
     strategy: EnumProperty(
         name="Strategy",
         description="How each bounce finds light (Multiple Importance is the robust choice)",
@@ -287,6 +305,8 @@ def render_settings(scene, frame: int = 0) -> RenderSettings:
         sampler=props.sampling_pattern.lower(),
         pixel_filter=props.pixel_filter_type.lower(),
         filter_width=props.filter_width,
+        clamp_direct=props.clamp_direct,
+        clamp_indirect=props.clamp_indirect,
         russian_roulette=props.use_russian_roulette,
         batch_size=props.batch_size,
         threads=render_threads(scene.render),

@@ -84,6 +84,31 @@ class EMBER_RENDER_PT_light_paths(EmberPanel, bpy.types.Panel):
         col = layout.column()
         col.prop(props, "max_bounces")
         col.prop(props, "use_russian_roulette")
+
+
+class EMBER_RENDER_PT_light_paths_clamping(EmberPanel, bpy.types.Panel):
+    bl_label = "Clamping"
+    bl_parent_id = "EMBER_RENDER_PT_light_paths"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        props = context.scene.ember
+        col = layout.column(align=True)
+        col.prop(props, "clamp_direct")
+        col.prop(props, "clamp_indirect")
+
+
+class EMBER_RENDER_PT_light_paths_strategy(EmberPanel, bpy.types.Panel):
+    """The estimator's research controls: how each bounce finds light."""
+
+    bl_label = "Sampling Strategy"
+    bl_parent_id = "EMBER_RENDER_PT_light_paths"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        props = context.scene.ember
         col = layout.column()
         col.prop(props, "strategy")
         sub = col.column()
@@ -169,6 +194,8 @@ class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
 CLASSES = (
     EMBER_RENDER_PT_sampling,
     EMBER_RENDER_PT_light_paths,
+    EMBER_RENDER_PT_light_paths_clamping,
+    EMBER_RENDER_PT_light_paths_strategy,
     EMBER_RENDER_PT_film,
     EMBER_RENDER_PT_performance,
     EMBER_RENDER_PT_performance_threads,

@@ -59,16 +59,25 @@ class Outputs:
     cost (rays each item cast) is kept only when asked for (adaptive sampling weighs pixels by
     it); the ray counts per kind always."""
 
-    def __init__(self, n: int, track_cost: bool) -> None:
+    def __init__(self, n: int, track_cost: bool, clamp: tuple[float, float] = (0.0, 0.0)):
         self.radiance = np.zeros((3, n))
+        # Cycles' Clamp Direct / Indirect (film_clamp_light): a contribution whose R + G + B
+        # exceeds 3 x the limit is scaled down to it; direct = found at the camera's vertex
+        # (bounce 0), indirect = the rest. Limits in kernel units; 0 = off.
+        self.clamp = tuple(3.0 * c if c > 0 else np.inf for c in clamp)
         self.alpha = np.zeros(n)
         self.depth = np.full(n, np.inf)
         self.normal = np.zeros((3, n), F32)
         self.cost = np.zeros(n) if track_cost else None
         self.rays = {"camera": 0, "bounce": 0, "shadow": 0, "light_geometry": 0}
 
-    def add(self, item: np.ndarray, contribution: np.ndarray) -> None:
-        """Add (3, N) float64 radiance to items (distinct within one call: one lane each)."""
+    def add(self, item: np.ndarray, contribution: np.ndarray, depth: np.ndarray) -> None:
+        """Add (3, N) float64 radiance found at vertices `depth` to items (distinct within one
+        call: one lane each)."""
+        if self.clamp != (np.inf, np.inf):
+            limit = np.where(depth == 0, *self.clamp)
+            total = np.abs(contribution).sum(axis=0)
+            contribution = contribution * np.minimum(1.0, limit / np.maximum(total, 1e-300))
         scatter_add(self.radiance, item, contribution)
 
     def count(self, kind: str, item: np.ndarray) -> None:
@@ -82,7 +91,9 @@ def trace_batch(
 ) -> BatchResult:
     """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data."""
     n = pixel.shape[0]
-    out = Outputs(n, track_cost)
+    st = ps.settings
+    clamp = (st.clamp_direct / ps.radiance_scale, st.clamp_indirect / ps.radiance_scale)
+    out = Outputs(n, track_cost, clamp)
     lanes = min(n, LANES)
     seeds = ps.sampler.pixel_seeds(pixel)
     rev = ps.sampler.reversed_samples(sample)
@@ -158,7 +169,7 @@ def add_light_hits(ps: PreparedScene, paths: PathState, t_surface, out: Outputs)
             hit, k, le, pdf = ps.lights.points.intersect(o, d, t_surface[lanes], is_camera)
             lanes = lanes[hit]
             w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
-            out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w)
+            out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w, paths.depth[lanes])
 
 
 def _area_light_hits(ps, paths, t_surface, camera, out) -> None:
@@ -184,7 +195,7 @@ def _area_light_hits(ps, paths, t_surface, camera, out) -> None:
     visible = (cos_l > 0) & (~camera[lanes] | ps.light_camera_visible[lp])
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf) * visible
     le = gather(ps.light_radiance, lp)
-    out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w)
+    out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w, paths.depth[lanes])
 
 
 def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Outputs) -> None:
@@ -206,7 +217,7 @@ def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Out
         # Blender hides the sun's disk from camera rays unless visible_camera is on.
         w = w * (~camera | suns.camera_visible[s])
         le += suns.emission[:, s : s + 1] * w
-    out.add(paths.item[lanes], gather(paths.beta, lanes) * le)
+    out.add(paths.item[lanes], gather(paths.beta, lanes) * le, paths.depth[lanes])
 
 
 def emission_weight(ps: PreparedScene, prev_pdf, prev_delta, pdf_light) -> np.ndarray:
@@ -274,7 +285,7 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs) 
     pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), si.t[sel], cos_o)
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
     le = gather(ps.emission, si.mat[sel])
-    out.add(si.item[sel], gather(si.beta, sel) * le * w)
+    out.add(si.item[sel], gather(si.beta, sel) * le * w, si.depth[sel])
 
 
 def russian_roulette(ps: PreparedScene, si: SurfaceInteraction) -> SurfaceInteraction:
@@ -327,7 +338,7 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs) -> None:
     w = np.where(unblocked, 1 / ls.pdf, 0).astype(F32)
     if ps.settings.strategy == "mis":
         w *= np.where(ls.is_delta, F32(1), mis_weight(ls.pdf, pdf_bsdf, ps.mis_power))
-    out.add(si.item, si.beta * f * ls.le * w)
+    out.add(si.item, si.beta * f * ls.le * w, si.depth)
 
 
 def shadow_rays_clear(ps: PreparedScene, si, ls, usable: np.ndarray) -> np.ndarray:

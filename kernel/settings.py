@@ -32,6 +32,10 @@ class RenderSettings:
     sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
     pixel_filter / filter_width: the film's pixel filter and its width in pixels (camera.py;
         Cycles defaults to Blackman-Harris 1.5, the kernel to the box of width 1).
+    clamp_direct / clamp_indirect: Cycles' Clamp Direct / Indirect (0 = off, the kernel's
+        default; Cycles' is 0 and 10): each contribution's R + G + B is limited to 3x the value,
+        direct ones (found at the camera's vertex) and indirect ones apart. Biased: removes
+        fireflies at the cost of energy.
     russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
         surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
     batch_size: paths traced together; bounds memory (about 1 kB per path).
@@ -56,6 +60,8 @@ class RenderSettings:
     sampler: Pattern = "sobol"
     pixel_filter: PixelFilterKind = "box"
     filter_width: float = 1.0
+    clamp_direct: float = 0.0
+    clamp_indirect: float = 0.0
     russian_roulette: bool = True
     # Chosen by efficiency, 1 / (time x relMSE), at 64 spp with Sobol on the Cornell boxes and
     # a closed emissive room (large light, small lights, room; lower is better, relative to
@@ -95,6 +101,8 @@ class RenderSettings:
             raise ValueError(f"rr_rule must be 'pbrt' or 'cycles', not {self.rr_rule!r}")
         if self.batch_size < 1 or self.threads < 1:
             raise ValueError("batch_size and threads must be >= 1")
+        if not (self.clamp_direct >= 0 and self.clamp_indirect >= 0):
+            raise ValueError("clamp_direct and clamp_indirect must be >= 0 (0 = off)")
         if self.time_limit < 0:
             raise ValueError("time_limit must be >= 0 (0 = no limit)")
         if self.noise_target < 0:

@@ -238,9 +238,12 @@ def world_only(scene, colour=(0.4, 0.55, 0.8), strength: float = 1.0, resolution
 
 
 def box_filter(scene) -> None:
-    """The kernel's default pixel filter, the box of width 1 (Ember's own is Cycles' default,
-    Blackman-Harris 1.5), so renders through Blender compare pixel by pixel with the kernel's."""
-    scene.ember.pixel_filter_type, scene.ember.filter_width = "BOX", 1.0
+    """The kernel's defaults where Ember's follow Cycles': the box pixel filter of width 1
+    (Cycles: Blackman-Harris 1.5) and no clamping (Cycles: Clamp Indirect 10), so renders through
+    Blender compare with the kernel's, pixel by pixel."""
+    e = scene.ember
+    e.pixel_filter_type, e.filter_width = "BOX", 1.0
+    e.clamp_direct = e.clamp_indirect = 0.0
 
 
 def depsgraph():

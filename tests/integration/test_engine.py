@@ -116,6 +116,7 @@ def test_render_settings_follow_scene_properties(ember_engine) -> None:
         sampler="independent",
         pixel_filter="gaussian",
         filter_width=2.0,
+        clamp_indirect=10.0,
     )
     props.use_animated_seed = True
     assert properties.render_settings(ember_engine, frame=10).seed == 17
