@@ -43,6 +43,8 @@ def generate_rays(
     sx = x0 + (x / cam.width) * (x1 - x0)
     sy = y1 - (y / cam.height) * (y1 - y0)
     n = pixel.shape[0]
+    if cam.projection == "perspective" and cam.aperture_radius == 0:
+        return _pinhole_rays(cam, frame, sx, sy)
     if cam.projection == "perspective":
         org = np.zeros((3, n))
         d = np.stack([sx, sy, -np.ones(n)])
@@ -71,6 +73,24 @@ def generate_rays(
     tmax = (t_end - t_start) * scale * frame.scale
     with np.errstate(over="ignore"):  # a camera beyond float32's range misses everything
         return origin.astype(F32), d_world.astype(F32), np.minimum(tmax, 3e38).astype(F32)
+
+
+def _pinhole_rays(cam: Camera, frame, sx: np.ndarray, sy: np.ndarray):
+    """generate_rays for the pinhole, the common camera: every ray leaves the eye, so only the
+    directions are per ray, rotated in float32 (the eye, one per camera, stays float64).
+    Blender clips by depth along -z: the camera-space direction (sx, sy, -1) reaches depth z at
+    z times its own length, and world_from_camera may scale it: both are |R (sx, sy, -1)|."""
+    m = cam.world_from_camera
+    rot = m[:3, :3].astype(F32)
+    d = rot[:, 0:1] * sx.astype(F32) + rot[:, 1:2] * sy.astype(F32) - rot[:, 2:3]
+    length = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    d /= length
+    stretch = length.astype(np.float64) * frame.scale
+    eye = (m[:3, 3] - frame.centre) * frame.scale
+    with np.errstate(over="ignore"):  # a camera beyond float32's range misses everything
+        origin = (eye[:, None] + (cam.clip_start * stretch) * d).astype(F32)
+        tmax = np.minimum((cam.clip_end - cam.clip_start) * stretch, 3e38).astype(F32)
+    return origin, d, tmax
 
 
 def camera_depth(cam: Camera, frame, p: np.ndarray) -> np.ndarray:

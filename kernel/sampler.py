@@ -89,11 +89,10 @@ def _reverse_table(bits: int) -> np.ndarray:
     return r
 
 
-# Lookup tables for bit reversal (numpy has none): 16 and 8 bits, as indices and as the
-# float32 values of the reversed bits below the binary point.
+# Lookup tables for bit reversal (numpy has none): 16 bits, as indices and as the float32
+# values of the reversed bits below the binary point.
 _REV16 = _reverse_table(16)
 _REV16_UNIT = (_REV16 * 2.0**-16).astype(np.float32)
-_REV8_UNIT = (_reverse_table(8) * 2.0**-24).astype(np.float32)
 
 
 def _take(table: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -227,10 +226,15 @@ class Sampler:
 
 
 def unit_f32(bits: np.ndarray) -> np.ndarray:
-    """float32 uniforms in [0, 1) of bit-reversed uint32s, 24 bits: reverse(y) * 2^-32. The
-    two parts are exact in float32 and so is their sum, at most 1 - 2^-24: never 1."""
+    """float32 uniforms in [0, 1) of bit-reversed uint32s, 24 bits. The top 16 are reverse(y)'s,
+    by one table lookup: the scrambled Sobol point's digits to 2^-16. The next 8 are y's bits
+    16..23 as they are, not reversed (one lookup instead of two): digits below the sample
+    index's are independent fair bits under Owen scrambling, and a fixed reordering keeps them
+    so. Only a pixel with over 2^16 samples loses something: its digits 17 and on stay uniform
+    but are no longer stratified. Both parts are exact in float32, their sum at most 1 - 2^-24:
+    never 1."""
     u = _take(_REV16_UNIT, (bits & _U(0xFFFF)).astype(np.intp))
-    u += _take(_REV8_UNIT, ((bits >> _U(16)) & _U(0xFF)).astype(np.intp))
+    u += ((bits >> _U(16)) & _U(0xFF)).astype(np.float32) * np.float32(2.0**-24)
     return u
 
 
