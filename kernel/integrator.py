@@ -79,7 +79,7 @@ def trace_batch(ps: PreparedScene, pixel: np.ndarray, sample: np.ndarray) -> Bat
     n = pixel.shape[0]
     out = Outputs(n)
     paths = PathState(min(n, LANES))
-    seeds = ps.sampler.pixel_seeds(pixel)
+    seeds = ps.sampler.pixel_seeds(ps.scene.camera.frame_pixel(pixel))
     rev = ps.sampler.reversed_samples(sample)
     started = 0
     while True:

@@ -163,6 +163,15 @@ class Camera:
             return self.height, self.width
         return self.crop[3], self.crop[2]
 
+    def frame_pixel(self, pixel: np.ndarray) -> np.ndarray:
+        """(N,) int64 full-frame pixel index (row-major, row 0 at the top) of film pixels
+        `pixel` (N,) (row-major in the crop window): what keys a pixel's random numbers, so
+        a render border or a tile gives each pixel the samples the full frame gives it."""
+        if self.crop is None:
+            return pixel
+        x0, y0, w, _ = self.crop
+        return (y0 + pixel // w) * self.width + x0 + pixel % w
+
 
 @dataclass(frozen=True)
 class Materials:

@@ -295,6 +295,18 @@ def image_mean_z(film: Film, expected: float, channel: int = 0) -> float:
     return float((mean.mean() - expected) / np.sqrt(var.sum() / mean.size**2))
 
 
+def film_images(film: Film) -> dict[str, np.ndarray]:
+    """Every per-pixel image a full film gives, by name: what two renders compare."""
+    return {
+        "mean": film.mean(),
+        "variance": film.variance(),
+        "alpha": film.alpha(),
+        "depth": film.depth(),
+        "normal": film.normal(),
+        "counts": film.sample_counts(),
+    }
+
+
 def assert_finite_film(film: Film) -> None:
     """No NaN or Inf anywhere in the film's accumulators."""
     for name in ("sum", "sum_sq", "count", "alpha_sum", "depth_sum", "normal_sum"):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from direct_scenes import film_images
 
 from ember.kernel import RenderSettings, render, scenes
 
@@ -25,14 +26,7 @@ def film_arrays(scene, **kw) -> dict[str, np.ndarray]:
     settings = RenderSettings(samples=SAMPLES, max_bounces=6, strategy="mis", seed=1, **kw)
     film = render(scene, settings)
     assert film.stats["samples"] == RES * RES * SAMPLES
-    return {
-        "mean": film.mean(),
-        "variance": film.variance(),
-        "alpha": film.alpha(),
-        "depth": film.depth(),
-        "normal": film.normal(),
-        "counts": film.sample_counts(),
-    }
+    return film_images(film)
 
 
 @pytest.fixture(scope="module")
