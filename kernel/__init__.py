@@ -4,7 +4,7 @@ Blender-free by design (never imports bpy): the engine hands it a `Scene` and `R
 and gets a `Film` back.
 """
 
-from .film import Film
+from .film import Film, FilmLayout
 from .render import Renderer, render
 from .scene import (
     MATERIAL_DIFFUSE,
@@ -26,6 +26,7 @@ __all__ = [
     "AreaLights",
     "Camera",
     "Film",
+    "FilmLayout",
     "Materials",
     "Mesh",
     "PointLights",

@@ -1,32 +1,120 @@
-"""Film: per-pixel float64 accumulators of radiance, its square, and auxiliary passes.
+"""Film: per-pixel accumulators of radiance, its square, and auxiliary passes.
 
 The mean is sum / n; the variance of the mean is the unbiased sample variance divided by n.
 Samples are splatted with np.bincount, never `acc[idx] += v` (fancy-index += drops duplicates).
+A film keeps only the accumulators its `FilmLayout` asks for (the passes and stopping rules in
+use): radiance sums and counts always, the rest by need.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
+
+Moments = Literal["all", "estimate", "none"]
+
+# The status line's noise estimate reads every k-th row with its 3x3 neighbourhoods, k chosen
+# so it reads about this many pixels: the whole image up to 256x256, every 32nd row at 1080p
+# (tens of ms instead of ~0.3 s for the whole image).
+NOISE_PIXELS = 1 << 16
+
+
+def noise_row_step(height: int, width: int) -> int:
+    """Every how many rows the progressive noise estimate reads (NOISE_PIXELS)."""
+    return max(1, round(height * width / NOISE_PIXELS))
+
+
+def estimate_rows(height: int, row_step: int) -> range:
+    """The centre rows an estimate from every row_step-th row averages over."""
+    return range(min(row_step // 2, max(height - 1, 0)), height, row_step)
+
+
+def moment_rows(height: int, row_step: int) -> np.ndarray:
+    """Sorted rows whose second moment an estimate from every row_step-th row reads: each
+    centre row with its neighbours above and below (the 3x3 neighbourhoods)."""
+    centres = np.asarray(estimate_rows(height, row_step), np.int64)
+    rows = np.concatenate([centres - 1, centres, centres + 1]) if centres.size else centres
+    return np.unique(rows[(rows >= 0) & (rows < height)])
+
+
+@dataclass(frozen=True)
+class FilmLayout:
+    """Which accumulators a film keeps, beyond the radiance sum (3 float64) and the sample
+    count (uint32) every film has: 28 bytes a pixel at the least.
+
+    alpha: the fraction of camera rays that hit (a transparent film's alpha; also what
+        removes the world from its colour). float32: alpha is 0 or 1 per sample, so the sum
+        is exact up to 2^24 samples of a pixel, beyond the sampler's 2^20 (sampler.py).
+    depth: the Depth pass (float64 sum, uint32 count of hits). normal: the Normal pass
+        (float64). cost: rays per sample, which adaptive sampling reads (float64).
+    moments: the second moment (sum of squares, 3 float64) of every pixel ("all": the Noise
+        pass, adaptive sampling, `variance`), of only the rows the progressive noise estimate
+        reads ("estimate": every noise_row_step-th row with its neighbours, so
+        `relative_rmse_estimate()` is that estimate; at 1080p 3 rows in 32, 2.3 bytes a pixel),
+        or none.
+    """
+
+    alpha: bool = True
+    depth: bool = True
+    normal: bool = True
+    cost: bool = True
+    moments: Moments = "all"
+
+    def __post_init__(self) -> None:
+        if self.moments not in ("all", "estimate", "none"):
+            raise ValueError(f"moments must be 'all', 'estimate' or 'none', not {self.moments!r}")
+
+    def moment_row_step(self, height: int, width: int) -> int:
+        """1 when every row's second moment is kept, k when every k-th row's (with its
+        neighbours), 0 when none."""
+        if self.moments == "none":
+            return 0
+        return 1 if self.moments == "all" else noise_row_step(height, width)
+
+    def bytes_per_pixel(self, height: int, width: int) -> float:
+        """Bytes a pixel of a height x width film takes."""
+        size = 24 + 4 + 4 * self.alpha + 12 * self.depth + 24 * self.normal + 8 * self.cost
+        step = self.moment_row_step(height, width)
+        if step and height > 0:
+            size += 24 * moment_rows(height, step).size / height
+        return float(size)
+
+
+# Everything: what the kernel's own callers (tests, benchmarks, render()) get by default.
+FULL_LAYOUT = FilmLayout()
 
 
 @dataclass
 class Film:
     height: int
     width: int
+    layout: FilmLayout = FULL_LAYOUT
     stats: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        n = self.height * self.width
+        n, lay = self.height * self.width, self.layout
         self.sum = np.zeros((n, 3))
-        self.sum_sq = np.zeros((n, 3))
-        self.count = np.zeros(n)
-        self.alpha_sum = np.zeros(n)
-        self.depth_sum = np.zeros(n)
-        self.depth_count = np.zeros(n)
-        self.normal_sum = np.zeros((n, 3))
-        self.cost_sum = np.zeros(n)  # rays cast, filled when splat is given costs
+        self.count = np.zeros(n, np.uint32)
+        self.alpha_sum = np.zeros(n, np.float32) if lay.alpha else None
+        self.depth_sum = np.zeros(n) if lay.depth else None
+        self.depth_count = np.zeros(n, np.uint32) if lay.depth else None
+        self.normal_sum = np.zeros((n, 3)) if lay.normal else None
+        self.cost_sum = np.zeros(n) if lay.cost else None  # rays cast, when splat gets costs
+        # Second moment: of every pixel, or of the rows `moment_rows` lists (slot r of
+        # `_moment_slot` is row r's place among them, -1 for rows not kept), or none.
+        self.moment_row_step = lay.moment_row_step(self.height, self.width)
+        self._moment_slot = np.full(self.height, -1, np.int64)
+        if self.moment_row_step == 1:
+            self._moment_slot[:] = np.arange(self.height)
+            self.sum_sq = np.zeros((n, 3))
+        elif self.moment_row_step > 1:
+            kept = moment_rows(self.height, self.moment_row_step)
+            self._moment_slot[kept] = np.arange(kept.size)
+            self.sum_sq = np.zeros((kept.size * self.width, 3))
+        else:
+            self.sum_sq = None
         # Every figure a caller may read exists before the first sample: a render stopped
         # before its first batch finished reads zeros, not a KeyError.
         self.stats = {
@@ -42,6 +130,16 @@ class Film:
             **self.stats,
         }
 
+    def accumulators(self) -> dict[str, np.ndarray]:
+        """The accumulators this film keeps, by name (sum, count, sum_sq, alpha_sum, ...)."""
+        names = ("sum", "count", "sum_sq", "alpha_sum", "depth_sum", "depth_count")
+        names += ("normal_sum", "cost_sum")
+        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
+
+    @property
+    def has_all_moments(self) -> bool:
+        return self.moment_row_step == 1
+
     def splat(
         self,
         pixel: np.ndarray,
@@ -52,48 +150,70 @@ class Film:
         cost: np.ndarray | None = None,
     ) -> None:
         """Add one sample per entry: pixel (N,) int, radiance (N, 3), alpha (N,),
-        depth (N,) (inf where the camera ray missed), normal (N, 3)."""
+        depth (N,) (inf where the camera ray missed), normal (N, 3). What the layout does not
+        keep is ignored."""
         if pixel.size == 0:
             return
-        # Accumulate over the pixels this batch touches only, not the whole film: a batch covers
-        # a run of consecutive pixels (render.py), and bincount over all 2M pixels of a 1080p
-        # film cost ~90 ms per batch. Scattered batches fall back to their unique pixels.
-        lo, hi = int(pixel.min()), int(pixel.max()) + 1
-        if hi - lo <= 4 * pixel.size:
-            where, local, n = slice(lo, hi), pixel - lo, hi - lo
-        else:
-            where, local = np.unique(pixel, return_inverse=True)
-            n = where.size
+        where, local, n = _footprint(pixel)
 
         def per_channel(values: np.ndarray) -> np.ndarray:
             return np.stack([np.bincount(local, values[:, c], n) for c in range(3)], axis=1)
 
-        hit = np.isfinite(depth)
         increments = [
-            (self.sum, per_channel(radiance)),
-            (self.sum_sq, per_channel(radiance * radiance)),
-            (self.normal_sum, per_channel(normal)),
-            (self.count, np.bincount(local, None, n)),
-            (self.alpha_sum, np.bincount(local, alpha, n)),
-            (self.depth_sum, np.bincount(local[hit], depth[hit], n)),
-            (self.depth_count, np.bincount(local[hit], None, n)),
+            (self.sum, where, per_channel(radiance)),
+            (self.count, where, np.bincount(local, None, n)),
         ]
-        if cost is not None:
-            increments.append((self.cost_sum, np.bincount(local, cost, n)))
-        # All or nothing: under bpy a Ctrl-C raises KeyboardInterrupt between any two bytecodes,
-        # and a batch half added (sums without counts) biased the partial image the render keeps
-        # (measured 9 sigma bright; tests/integration/test_engine_cancel.py).
-        saved = [acc[where].copy() for acc, _ in increments]
-        try:
-            for acc, inc in increments:
-                acc[where] += inc
-        except BaseException:
-            for (acc, _), old in zip(increments, saved, strict=True):
-                acc[where] = old
-            raise
+        if self.alpha_sum is not None:
+            increments.append((self.alpha_sum, where, np.bincount(local, alpha, n)))
+        if self.depth_sum is not None:
+            hit = np.isfinite(depth)
+            increments.append((self.depth_sum, where, np.bincount(local[hit], depth[hit], n)))
+            increments.append((self.depth_count, where, np.bincount(local[hit], None, n)))
+        if self.normal_sum is not None:
+            increments.append((self.normal_sum, where, per_channel(normal)))
+        if self.cost_sum is not None and cost is not None:
+            increments.append((self.cost_sum, where, np.bincount(local, cost, n)))
+        if self.has_all_moments:
+            increments.append((self.sum_sq, where, per_channel(radiance * radiance)))
+        elif self.sum_sq is not None:
+            increments.extend(self._row_moment_increment(pixel, radiance))
+        _add_all_or_nothing(increments)
+
+    def _row_moment_increment(self, pixel: np.ndarray, radiance: np.ndarray) -> list:
+        """The sum-of-squares increment of the samples that land in the kept rows."""
+        slot = self._moment_slot[pixel // self.width]
+        kept = slot >= 0
+        if not kept.any():
+            return []
+        index = slot[kept] * self.width + pixel[kept] % self.width
+        where, local, n = _footprint(index)
+        sq = radiance[kept] * radiance[kept]
+        inc = np.stack([np.bincount(local, sq[:, c], n) for c in range(3)], axis=1)
+        return [(self.sum_sq, where, inc)]
+
+    def _moments_of_rows(self, lo: int, hi: int) -> np.ndarray:
+        """(hi - lo, W, 3) sums of squares of rows [lo, hi), which must all be kept (kept rows
+        are stored in order, so consecutive kept rows are consecutive slots)."""
+        slots = self._moment_slot[lo:hi]
+        if self.sum_sq is None or (slots < 0).any():
+            raise ValueError(
+                f"this film keeps no second moment of rows {lo}..{hi - 1} "
+                f"(FilmLayout.moments = {self.layout.moments!r})"
+            )
+        w = self.width
+        return self.sum_sq[slots[0] * w : (slots[0] + hi - lo) * w].reshape(hi - lo, w, 3)
+
+    def _require(self, accumulator, what: str):
+        if accumulator is None:
+            raise ValueError(f"this film does not keep {what} (see its FilmLayout)")
+        return accumulator
 
     def _image(self, flat: np.ndarray) -> np.ndarray:
         return flat.reshape(self.height, self.width, *flat.shape[1:])
+
+    def _rows(self, flat: np.ndarray, rows: slice) -> np.ndarray:
+        """Image rows `rows` of a per-pixel accumulator, as a view."""
+        return self._image(flat)[rows]
 
     def mean(self) -> np.ndarray:
         """(H, W, 3) mean radiance; 0 where no sample landed yet."""
@@ -102,45 +222,54 @@ class Film:
 
     def variance(self) -> np.ndarray:
         """(H, W, 3) variance of the mean (sample variance / n); inf where n < 2."""
-        var = variance_of_mean(self.count[:, None], self.sum, self.sum_sq, few=np.inf)
+        sum_sq = self._moments_of_rows(0, self.height).reshape(-1, 3)
+        var = variance_of_mean(self.count[:, None], self.sum, sum_sq, few=np.inf)
         return self._image(var)
 
     def sample_counts(self) -> np.ndarray:
         return self._image(self.count)
 
-    def alpha(self) -> np.ndarray:
-        """(H, W) fraction of camera rays that hit something (film_transparent)."""
-        return self._image(self.alpha_sum / np.maximum(self.count, 1))
+    def alpha(self, rows: slice = slice(None)) -> np.ndarray:
+        """(H, W) fraction of camera rays that hit something (film_transparent), of `rows`."""
+        alpha_sum = self._require(self.alpha_sum, "alpha")
+        n = np.maximum(self._rows(self.count, rows), 1)
+        return self._rows(alpha_sum, rows) / n
 
-    def depth(self) -> np.ndarray:
+    def depth(self, rows: slice = slice(None)) -> np.ndarray:
         """(H, W) mean camera-space depth (along the view axis: Blender's Z pass) of the samples
-        that hit; inf where none did."""
-        d = np.where(self.depth_count > 0, self.depth_sum / np.maximum(self.depth_count, 1), np.inf)
-        return self._image(d)
+        that hit; inf where none did. Of image rows `rows`."""
+        total = self._rows(self._require(self.depth_sum, "depth"), rows)
+        hits = self._rows(self.depth_count, rows)
+        return np.where(hits > 0, total / np.maximum(hits, 1), np.inf)
 
-    def normal(self) -> np.ndarray:
-        """(H, W, 3) mean world-space shading normal at the camera hit (0 where rays missed)."""
-        return self._image(self.normal_sum / np.maximum(self.count, 1)[:, None])
+    def normal(self, rows: slice = slice(None)) -> np.ndarray:
+        """(H, W, 3) mean world-space shading normal at the camera hit (0 where rays missed),
+        of image rows `rows`."""
+        total = self._rows(self._require(self.normal_sum, "normals"), rows)
+        return total / np.maximum(self._rows(self.count, rows), 1)[..., None]
 
     def standard_error(self) -> np.ndarray:
         """(H, W, 3) standard error of each pixel's mean (the 'Noise' pass); 0 where n < 2."""
         var = self.variance()
         return np.sqrt(np.where(np.isfinite(var), var, 0.0))
 
-    def relative_rmse_estimate(self, row_step: int = 1) -> float:
+    def relative_rmse_estimate(self, row_step: int | None = None) -> float:
         """Estimated relative RMSE of the image, sqrt(mean(var / (mu^2 + eps))), from the film's
         own sample variance (no reference needed); see `local_mean_square` for mu^2. inf while
-        a pixel has fewer than 2 samples. Computed in bands of rows so the temporaries stay in
-        cache (2-3x faster than whole-image arrays at 1080p). row_step > 1 averages over every
-        row_step-th row only, each with its full 3x3 neighbourhood: about row_step times
-        cheaper, for progressive displays (the mean over a systematic sample of rows)."""
-        if self.count.size == 0 or self.count.min() < 2:
+        a pixel has fewer than 2 samples, or when the film keeps no second moment. Computed in
+        bands of rows so the temporaries stay in cache (2-3x faster than whole-image arrays at
+        1080p). row_step > 1 averages over every row_step-th row only, each with its full 3x3
+        neighbourhood: about row_step times cheaper, for progressive displays (the mean over a
+        systematic sample of rows). The default is every row, or on a film that keeps only
+        the progressive estimate's rows (FilmLayout.moments "estimate") those rows."""
+        if self.count.size == 0 or self.count.min() < 2 or self.sum_sq is None:
             return float("inf")
+        step = self.moment_row_step if row_step is None else row_step
         h = self.height
-        if row_step <= 1:
+        if step <= 1:
             bands = [(a, min(a + ESTIMATE_BAND_ROWS, h)) for a in range(0, h, ESTIMATE_BAND_ROWS)]
         else:
-            bands = [(r, r + 1) for r in range(min(row_step // 2, h - 1), h, row_step)]
+            bands = [(r, r + 1) for r in estimate_rows(h, step)]
         total = sum(self._relative_mse_sum(a, b) for a, b in bands)
         rel = float(np.sqrt(total / (3 * self.width * sum(b - a for a, b in bands))))
         return rel if np.isfinite(rel) else float("inf")
@@ -170,11 +299,38 @@ class Film:
         n = self.count.reshape(h, w)[lo:hi, :, None]
         s = self.sum.reshape(h, w, 3)[lo:hi]
         mean = s / np.maximum(n, 1)
-        var = variance_of_mean(n, s, self.sum_sq.reshape(h, w, 3)[lo:hi])
+        var = variance_of_mean(n, s, self._moments_of_rows(lo, hi))
         edges = ((int(lo == a), int(hi == b)), (0, 0), (0, 0))
         mean, var = np.pad(mean, edges, mode="edge"), np.pad(var, edges, mode="edge")
         mu2 = local_mean_square(mean, var)[1:-1]  # rows a..b-1 with their true neighbours
         return var[1:-1] / (mu2 + REL_EPS)
+
+
+def _footprint(pixel: np.ndarray) -> tuple[slice | np.ndarray, np.ndarray, int]:
+    """(where, local, n): the accumulator entries a batch touches, each sample's index among
+    them, and how many. Only those entries are accumulated, not the whole film: a batch covers
+    a run of consecutive pixels (render.py), and bincount over all 2M pixels of a 1080p film
+    cost ~90 ms per batch. Scattered batches fall back to their unique pixels."""
+    lo, hi = int(pixel.min()), int(pixel.max()) + 1
+    if hi - lo <= 4 * pixel.size:
+        return slice(lo, hi), pixel - lo, hi - lo
+    where, local = np.unique(pixel, return_inverse=True)
+    return where, local, where.size
+
+
+def _add_all_or_nothing(increments: list) -> None:
+    """acc[where] += inc for each (acc, where, inc), in the accumulator's own type, all or
+    nothing: under bpy a Ctrl-C raises KeyboardInterrupt between any two bytecodes, and a batch
+    half added (sums without counts) biased the partial image the render keeps (measured 9
+    sigma bright; tests/integration/test_engine_cancel.py)."""
+    saved = [acc[where].copy() for acc, where, _ in increments]
+    try:
+        for acc, where, inc in increments:
+            acc[where] += inc.astype(acc.dtype, copy=False)
+    except BaseException:
+        for (acc, where, _), old in zip(increments, saved, strict=True):
+            acc[where] = old
+        raise
 
 
 # Rows per band of relative_rmse_estimate (32 rows of 1920 px: about 1.5 MB per temporary).

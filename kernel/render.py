@@ -23,11 +23,12 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import replace
 
 import numpy as np
 
 from .adaptive import DecisionCancelled, Moments, allocation_from_pilot, samples_to_add
-from .film import Film
+from .film import FULL_LAYOUT, Film, FilmLayout
 from .integrator import trace_batch
 from .prepare import PreparedScene
 from .scene import Scene
@@ -40,26 +41,36 @@ GROWTH = 4.0
 STOP_POLL_SECONDS = 0.05  # how often a cancel is checked while a batch traces
 
 
+# The pilot's odd half feeds adaptive.py's cross-validation, which reads its moments only.
+PILOT_HALF_LAYOUT = FilmLayout(alpha=False, depth=False, normal=False, cost=False)
+
+
 class Renderer:
     """Prepare once, then iterate `passes()` for progressive films.
 
     prepared: a PreparedScene of this scene to reuse instead of building one (typically
     `other.with_camera(scene.camera)`, as the viewport does for view moves and resolutions).
+    layout: the accumulators the film keeps (default: all); adaptive sampling adds the
+    per-pixel second moment and costs it needs.
     """
 
     def __init__(
-        self, scene: Scene, settings: RenderSettings, prepared: PreparedScene | None = None
+        self,
+        scene: Scene,
+        settings: RenderSettings,
+        prepared: PreparedScene | None = None,
+        layout: FilmLayout = FULL_LAYOUT,
     ) -> None:
         t0 = time.perf_counter()
         self.scene = scene
         self.settings = settings
         self.prepared = PreparedScene(scene, settings) if prepared is None else prepared
         rows, cols = scene.camera.film_shape
-        self.film = Film(rows, cols)
         self.adaptive = settings.noise_target > 0
+        self.film = Film(rows, cols, film_layout(layout, settings))
         # The odd-indexed half of the pilot, for adaptive.py's cross-validation.
         self.pilot = min(settings.adaptive_min_samples, settings.samples)
-        self.pilot_half = Film(rows, cols) if self.adaptive else None
+        self.pilot_half = Film(rows, cols, PILOT_HALF_LAYOUT) if self.adaptive else None
         self._stop_requested: Callable[[], bool] = lambda: False  # set by passes()
         self.film.stats["prepare_seconds"] = time.perf_counter() - t0
 
@@ -139,19 +150,25 @@ class Renderer:
         pool = self._pool = ThreadPoolExecutor(st.threads)
 
         def submit() -> None:
+            # A loop, not a recursive call at a barrier: a closure that calls itself refers to
+            # itself, a cycle that kept this renderer's film alive until Python's cycle
+            # collector ran (large arrays do not prompt it: a tiled 8K render kept every
+            # tile's film, +0.6 GB).
             nonlocal waiting
-            if st.time_limit and time.perf_counter() - t0 >= st.time_limit:
-                return
-            if waiting:
-                if inflight:
+            while True:
+                if st.time_limit and time.perf_counter() - t0 >= st.time_limit:
                     return
-                waiting = False
-            nxt = next(work, False)
-            if nxt is BARRIER:
-                waiting = True
-                submit()
-            elif nxt is not False:
-                inflight.append(pool.submit(trace_batch, self.prepared, *nxt))
+                if waiting:
+                    if inflight:
+                        return
+                    waiting = False
+                nxt = next(work, False)
+                if nxt is BARRIER:
+                    waiting = True
+                    continue
+                if nxt is not False:
+                    inflight.append(pool.submit(trace_batch, self.prepared, *nxt))
+                return
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())
@@ -184,6 +201,8 @@ class Renderer:
             # Never wait for batches still tracing: a cancel returns within one poll. They finish
             # in the background holding their own references to the prepared scene.
             pool.shutdown(wait=False, cancel_futures=True)
+            # should_stop may refer back to this renderer (a tile's does): no cycle through it.
+            self._stop_requested = lambda: False
         self.film.stats["rel_rmse_estimate"] = self.film.relative_rmse_estimate()
         self.prepared.close()
 
@@ -234,6 +253,14 @@ class Renderer:
         s["samples_per_pixel"] = s["samples"] / self.film.count.size
         s["samples_per_second"] = s["samples"] / max(seconds, 1e-9)
         s["rays_per_second"] = total_rays / max(seconds, 1e-9)
+
+
+def film_layout(layout: FilmLayout, settings: RenderSettings) -> FilmLayout:
+    """`layout` plus what the stopping rules read: adaptive sampling decides from every
+    pixel's second moment and its rays per sample."""
+    if settings.noise_target > 0:
+        return replace(layout, cost=True, moments="all")
+    return layout
 
 
 def _wait(future, stop_requested: Callable[[], bool]):

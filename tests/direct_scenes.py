@@ -309,6 +309,5 @@ def film_images(film: Film) -> dict[str, np.ndarray]:
 
 def assert_finite_film(film: Film) -> None:
     """No NaN or Inf anywhere in the film's accumulators."""
-    for name in ("sum", "sum_sq", "count", "alpha_sum", "depth_sum", "normal_sum"):
-        arr = getattr(film, name)
+    for name, arr in film.accumulators().items():
         assert np.isfinite(arr).all(), (name, int((~np.isfinite(arr)).sum()))

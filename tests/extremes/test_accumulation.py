@@ -1,8 +1,10 @@
 """Very high sample counts and repeated renders (issue 5).
 
-- Film accumulators are float64: 1e6 samples of a constant average to the constant within 1e-9
-  relative (measured 1e-12), directly through Film.splat and through a render of the BSDF
-  furnace, where every sample is exactly Le (1 + rho) at max_bounces = 0.
+- Radiance sums are float64 in every film layout: 1e6 samples of a constant average to the
+  constant within 1e-9 relative (measured 1e-12), directly through Film.splat (also into the
+  leanest film, sums and a uint32 count) and through a render of the BSDF furnace, where every
+  sample is exactly Le (1 + rho) at max_bounces = 0. Alpha is summed in float32, exact for its
+  per-sample 0 or 1 up to 2^24 samples.
 - The variance of the mean comes from sum and sum of squares (film.py), so rounding puts a
   floor under it: 1e6 samples of a constant report a per-sample relative spread of up to
   1.7e-6 (measured over ten constants; 0 for some). Spreads of 1e-4 and more are estimated
@@ -28,6 +30,7 @@ from direct_scenes import assert_finite_film
 from ember.kernel import (
     AreaLights,
     Film,
+    FilmLayout,
     Renderer,
     RenderSettings,
     Scene,
@@ -55,6 +58,16 @@ def test_a_million_samples_of_a_constant_average_to_it(value: float) -> None:
     np.testing.assert_allclose(film.mean(), value, rtol=1e-9, atol=0)
     # The variance of a constant is rounding only: a relative spread below 1e-5 (see above).
     assert film.variance().max() <= (1e-5 * value) ** 2 / N
+
+
+def test_a_million_samples_into_the_leanest_film() -> None:
+    """Sums, a uint32 count and the float32 alpha sum; no second moment (FilmLayout)."""
+    layout = FilmLayout(alpha=True, depth=False, normal=False, cost=False, moments="none")
+    film = Film(1, 1, layout)
+    splat_constant(film, 0.1, N, 1)
+    assert film.count[0] == N and film.count.dtype == np.uint32
+    np.testing.assert_allclose(film.mean(), 0.1, rtol=1e-9, atol=0)
+    assert film.alpha_sum[0] == N and film.alpha()[0, 0] == 1.0  # exact in float32
 
 
 def test_a_million_samples_over_many_pixels() -> None:
