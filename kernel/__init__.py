@@ -19,6 +19,7 @@ from .scene import (
     SunLights,
 )
 from .settings import RenderSettings
+from .tiles import TiledRender
 
 __all__ = [
     "MATERIAL_DIFFUSE",
@@ -35,5 +36,6 @@ __all__ = [
     "Scene",
     "SceneError",
     "SunLights",
+    "TiledRender",
     "render",
 ]
