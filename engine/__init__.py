@@ -1,6 +1,6 @@
 """The bpy side of Ember: the RenderEngine, its properties and panels, and the scene export.
 
-Import order, lowest first: kernel < properties < export < result/throttle < final,
+Import order, lowest first: kernel < properties < export < result/throttle/memory < final,
 viewport_session < viewport_draw < viewport < render_engine < ui. viewport_session (the
 viewport's background thread) imports nothing from Blender. `register()` registers the classes
 of properties, render_engine and ui in that order and `unregister()` removes them in reverse.

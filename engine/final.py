@@ -1,14 +1,17 @@
 """Final renders (F12, `blender -b`, `bpy.ops.render.render`) and preview thumbnails: export ->
-kernel -> result. Previews use fixed preview settings and print nothing.
+kernel -> result, tile by tile. Previews use fixed preview settings and print nothing.
 
-One `begin_result` per view layer, `update_result` while the kernel's passes arrive (throttled so
-the display costs a bounded share of the render), one `end_result` in a `finally`: a render that
-never merges a result can crash Blender (`write_still` segfaulted, exit 139). Cancelling
-(`test_break()`, or KeyboardInterrupt under the bpy module) and the time limit stop within one
-kernel poll (50 ms), dropping the batches in flight, and keep the samples already traced. The status
-line shows the estimated relative error of the image (Film.relative_rmse_estimate on a sample of
-rows, within its own time budget). Errors reach the user through `engine.report`, warnings once
-each.
+Each view layer is traced in tiles of Tile Size (Performance > Memory, 2048 px as Cycles'
+auto-tiling; kernel/tiles.py says how the stopping rules share them): one `begin_result(x, y,
+w, h)` per tile, `update_result` while the kernel's passes arrive (throttled so the display
+costs a bounded share of the render), `end_result` in a `finally`, and a black result merged if
+no tile was (a render that never merges a result can crash Blender: `write_still` segfaulted,
+exit 139). Before tracing, a render that would not fit in memory stops with one error
+(engine/memory.py). Cancelling (`test_break()`, or KeyboardInterrupt under the bpy module) and
+the time limit stop within one kernel poll (50 ms), dropping the batches in flight; the tiles
+done and the samples of the current one stay. The status line shows the estimated relative
+error of the image so far (the tiles traced, each from a sample of its rows, within its own
+time budget). Errors reach the user through `engine.report`, warnings once each.
 """
 
 from __future__ import annotations
@@ -16,12 +19,16 @@ from __future__ import annotations
 import math
 import time
 import traceback
+from contextlib import contextmanager
 
-from ..kernel import Film, Renderer, RenderSettings, SceneError
+from ..kernel import Film, RenderSettings, SceneError, TiledRender
+from ..kernel.film import noise_row_step
+from ..kernel.tiles import Crop, Tile, image_stats
+from . import memory
 from .export import export_scene
 from .export.camera import border_crop
 from .properties import preview_settings, render_settings
-from .result import ResultWriter
+from .result import ResultWriter, film_layout, pass_channels
 from .throttle import Throttle
 
 # Statistics of the last render() (for tools and tests; the status line shows the same).
@@ -31,12 +38,12 @@ last_stats: dict = {}
 DISPLAY_BUDGET = 0.03
 # ...but refreshes at most this often, whatever the image size.
 DISPLAY_MIN_INTERVAL = 0.2
-# The status line's noise estimate: this share of the render time, at most this often...
+# The status line's noise estimate: this share of the render time, at most this often (from
+# every k-th row, kernel/film.py's noise_row_step).
 NOISE_BUDGET = 0.02
 NOISE_MIN_INTERVAL = 0.5
-# ...from every k-th row (with its 3x3 neighbourhoods), k chosen to read about this many pixels:
-# the whole image up to 256x256, every 32nd row at 1080p (tens of ms instead of ~0.3 s).
-NOISE_PIXELS = 1 << 16
+# The black result merged when no tile was (an error before tracing): this corner of it.
+FALLBACK_RESULT = 64
 
 
 def cancel_requested(engine) -> bool:
@@ -85,37 +92,69 @@ def settings_for(engine, scene) -> RenderSettings:
     return render_settings(scene, scene.frame_current)
 
 
+class ResultTiles:
+    """begin_result / end_result for the tiles of one view layer's result, `width` x
+    `height` pixels whose top-left pixel is full-frame pixel `origin` (a render border's
+    corner); `close()` merges a black corner if no tile was merged."""
+
+    def __init__(self, engine, layer: str, width: int, height: int) -> None:
+        self.engine, self.layer = engine, layer
+        self.width, self.height = width, height
+        self.origin = (0, 0)  # set from the exported camera's crop
+        self.merged = False
+
+    def rect(self, crop: Crop) -> tuple[int, int, int, int]:
+        """A tile's (x, y, w, h) in begin_result's coordinates: relative to the result (the
+        border), y counted from the bottom row up; crops count y from the top."""
+        x, y, w, h = crop
+        return x - self.origin[0], self.height - (y - self.origin[1]) - h, w, h
+
+    @contextmanager
+    def tile(self, crop: Crop):
+        result = self.engine.begin_result(*self.rect(crop), layer=self.layer)
+        try:
+            yield result
+        finally:
+            self.engine.end_result(result)
+            self.merged = True
+
+    def close(self) -> None:
+        if not self.merged:
+            w, h = min(self.width, FALLBACK_RESULT), min(self.height, FALLBACK_RESULT)
+            with self.tile((self.origin[0], self.origin[1] + self.height - h, w, h)):
+                pass
+
+
 def render(engine, depsgraph) -> None:
     """RenderEngine.render for one view layer: always ends with a merged result."""
     t0 = time.perf_counter()
     scene = depsgraph.scene_eval
     border = render_border(scene.render)
     w, h = result_size(border, engine.resolution_x, engine.resolution_y)
-    result = engine.begin_result(0, 0, w, h, layer=depsgraph.view_layer.name)
+    results = ResultTiles(engine, depsgraph.view_layer.name, w, h)
     try:
-        _render_into(engine, depsgraph, result, border, t0)
+        _render_into(engine, depsgraph, results, border, t0)
     except KeyboardInterrupt:
         # During export: nothing traced, nothing to keep; the result stays black.
         wall = time.perf_counter() - t0
-        Status(engine, settings_for(engine, scene)).finish(Film(h, w), True, 0.0, wall)
-    except SceneError as exc:
+        Status(engine, settings_for(engine, scene), w, h).finish(None, True, wall)
+    except (SceneError, memory.NotEnoughMemory) as exc:
         engine.report({"ERROR"}, f"Ember: {exc}")
     except Exception as exc:  # noqa: BLE001 - Blender would print and swallow it
         traceback.print_exc()
         engine.report({"ERROR"}, f"Ember: internal error: {type(exc).__name__}: {exc}")
     finally:
-        engine.end_result(result)
+        results.close()
 
 
-def _render_into(engine, depsgraph, result, border, t0: float) -> None:
+def _render_into(engine, depsgraph, results: ResultTiles, border, t0: float) -> None:
     scene = depsgraph.scene_eval
     last_stats.clear()
     settings = settings_for(engine, scene)
+    status = Status(engine, settings, results.width, results.height)
     if cancel_requested(engine):
-        # Cancelled during an earlier view layer: this one stays black. (np.zeros only reserves
-        # the film's memory, so an empty film for the figures costs nothing.)
-        film = Film(result.resolution_y, result.resolution_x)
-        Status(engine, settings).finish(film, True, 0.0, time.perf_counter() - t0)
+        # Cancelled during an earlier view layer: this one stays black.
+        status.finish(None, True, time.perf_counter() - t0)
         return
     exported = export_scene(
         depsgraph,
@@ -128,29 +167,53 @@ def _render_into(engine, depsgraph, result, border, t0: float) -> None:
     if not engine.is_preview:  # thumbnails are Blender's scene, not the user's: no warnings
         for warning in exported.warnings:
             engine.warn_once(f"Ember: {warning}")
-    rows, cols = exported.scene.camera.film_shape
-    if (cols, rows) != (result.resolution_x, result.resolution_y):
+    camera = exported.scene.camera
+    rows, cols = camera.film_shape
+    if (cols, rows) != (results.width, results.height):
         raise RuntimeError(
             f"exported film {cols}x{rows} does not match the render result "
-            f"{result.resolution_x}x{result.resolution_y}"
+            f"{results.width}x{results.height}"
         )
-    writer = ResultWriter(engine, result, exported.scene, scene.render.film_transparent)
-    renderer = Renderer(exported.scene, settings)
-    status = Status(engine, settings)
-    film, cancelled = _trace(engine, renderer, writer, status)
-    t_write = time.perf_counter()
-    writer.write(film)
-    status.finish(film, cancelled, time.perf_counter() - t_write, time.perf_counter() - t0)
+    results.origin = camera.crop[:2] if camera.crop is not None else (0, 0)
+    transparent = scene.render.film_transparent
+    layer = depsgraph.view_layer
+    tiled = TiledRender(
+        exported.scene, settings, scene.ember.tile_size, film_layout(layer, transparent)
+    )
+    memory.check(tiled, settings, pass_channels(layer), (results.width, results.height))
+    cancelled = _trace_tiles(engine, tiled, results, status, transparent)
+    status.finish(tiled.stats(), cancelled, time.perf_counter() - t0)
 
 
-def _trace(engine, renderer: Renderer, writer: ResultWriter, status: Status) -> tuple[Film, bool]:
-    """Iterate the kernel's batches, refreshing the display when the budget allows."""
-    status.start_clock()
-    passes = renderer.passes(should_stop=status.should_stop)
+def _trace_tiles(engine, tiled: TiledRender, results: ResultTiles, status, transparent) -> bool:
+    """Trace, write and merge each tile in turn; True when the render was cancelled."""
+    status.start_clock(tiled)
+    for tile in tiled.tiles():
+        if _render_tile(engine, tile, results, status, transparent):
+            return True
+    return False
+
+
+def _render_tile(engine, tile: Tile, results: ResultTiles, status, transparent: bool) -> bool:
+    """One tile: its result, trace, final write, merge; True when the render was cancelled.
+    A function of its own, so its pass buffers are freed before the next tile's exist."""
+    with results.tile(tile.crop) as result:
+        writer = ResultWriter(engine, result, tile.renderer.scene, transparent)
+        cancelled = _trace(engine, tile, writer, status)
+        t_write = time.perf_counter()
+        writer.write(tile.film)
+        status.write_seconds += time.perf_counter() - t_write
+    return cancelled
+
+
+def _trace(engine, tile: Tile, writer: ResultWriter, status: Status) -> bool:
+    """Iterate one tile's batches, refreshing the display when the budget allows; True when
+    the render was cancelled."""
+    passes = tile.passes(should_stop=status.should_stop)
     cancelled = False
     try:
         for film in passes:
-            status.update(film)
+            status.update(tile, film)
             if status.display.due():
                 t = time.perf_counter()
                 writer.write(film, progressive_only=True)
@@ -160,137 +223,145 @@ def _trace(engine, renderer: Renderer, writer: ResultWriter, status: Status) -> 
     finally:
         passes.close()  # stops the workers if the loop was left early
         status.trace_seconds = time.perf_counter() - status.start
-    return renderer.film, cancelled or cancel_requested(engine)
+    return cancelled or cancel_requested(engine)
 
 
 class Status:
-    """Progress bar, status line, stopping rules, throttles and final statistics of a render."""
+    """Progress bar, status line, cancel poll, throttles and final statistics of a render."""
 
-    def __init__(self, engine, settings: RenderSettings) -> None:
+    def __init__(self, engine, settings: RenderSettings, width: int, height: int) -> None:
         self.engine = engine
         self.settings = settings
+        self.width, self.height = width, height  # the result's
         self.display = Throttle(DISPLAY_BUDGET, DISPLAY_MIN_INTERVAL)
         self.noise_throttle = Throttle(NOISE_BUDGET, NOISE_MIN_INTERVAL)
-        self.noise = math.inf  # the image's estimated relative RMSE, as last computed
+        self.tiled: TiledRender | None = None
+        self.tile_noise = math.inf  # the current tile's estimated relative RMSE, as last computed
+        self.noise = math.inf  # the image's so far (the tiles traced), as last computed
         self.start = time.perf_counter()
         self.trace_seconds = 0.0  # start_clock() to the end of the kernel's loop
-        self.timed_out = False
+        self.write_seconds = 0.0  # the tiles' final writes
 
-    def start_clock(self) -> None:
-        """Tracing starts: the time limit and the budgets count from here."""
+    def start_clock(self, tiled: TiledRender) -> None:
+        """Tracing starts: the budgets count from here (the time limit from the first tile)."""
+        self.tiled = tiled
         self.start = time.perf_counter()
         self.display.restart()
         self.noise_throttle.restart()
 
     def should_stop(self) -> bool:
-        """The kernel's stop poll: a cancel, or the time limit (the kernel itself only stops
-        starting batches at the limit; this also drops the ones in flight)."""
-        if cancel_requested(self.engine):
-            return True
-        limit = self.settings.time_limit
-        if limit and time.perf_counter() - self.start >= limit:
-            self.timed_out = True
-        return self.timed_out
+        """The kernel's stop poll: a cancel (the tiles handle the time limit themselves)."""
+        return cancel_requested(self.engine)
 
-    def update(self, film: Film) -> None:
+    def update(self, tile: Tile, film: Film) -> None:
         if self.noise_throttle.due():
             t = time.perf_counter()
-            self.noise = progressive_noise(film)
+            self.tile_noise = progressive_noise(film)
+            self.noise = self.tiled.noise(self.tile_noise)
             self.noise_throttle.done(time.perf_counter() - t)
-        self.engine.update_progress(self.progress(film))
-        self.engine.update_stats("", self.text(film, self.noise))
+        self.engine.update_progress(self.progress(tile, film))
+        figures = {**self.tiled.running_stats(film), "tile": tile.index + 1}
+        figures["samples_per_pixel"] = film.stats["samples_per_pixel"]  # the tile's, as Cycles
+        self.engine.update_stats("", self.text(figures, self.noise))
 
-    def progress(self, film: Film) -> float:
-        """Fraction done by the nearest stopping rule. Towards a noise target: the image's
-        relative MSE falls as 1/samples, so (target / noise)^2 of the work is done."""
-        s, st = film.stats, self.settings
-        done = s["samples_per_pixel"] / st.samples
+    def progress(self, tile: Tile, film: Film) -> float:
+        """Fraction done by the nearest stopping rule: the tiles done plus the current one's
+        share. Towards a noise target: the tile's relative MSE falls as 1/samples, so
+        (target / noise)^2 of its work is done."""
+        st = self.settings
+        done = film.stats["samples_per_pixel"] / st.samples
+        if st.noise_target and math.isfinite(self.tile_noise) and self.tile_noise > 0:
+            done = max(done, (st.noise_target / self.tile_noise) ** 2)
+        finished = sum(s.pixels for s in self.tiled.summaries)
+        done = (finished + tile.pixels * min(done, 1.0)) / max(self.tiled.pixels, 1)
         if st.time_limit:
-            done = max(done, s["seconds"] / st.time_limit)
-        if st.noise_target and math.isfinite(self.noise) and self.noise > 0:
-            done = max(done, (st.noise_target / self.noise) ** 2)
+            done = max(done, (time.perf_counter() - self.start) / st.time_limit)
         return min(done, 1.0)
 
-    def text(self, film: Film, noise: float, seconds: float | None = None) -> str:
-        """The status line; `seconds` defaults to the film's (the time of its last batch)."""
-        s, st = film.stats, self.settings
-        seconds = s["seconds"] if seconds is None else seconds
-        text = (
-            f"Sample {s['samples_per_pixel']:.1f}/{st.samples} | "
-            f"{format_seconds(seconds)} | {s['rays_per_second'] / 1e6:.2f} M rays/s"
-        )
-        if math.isfinite(noise):  # unknown until every pixel has 2 samples
+    def text(self, figures: dict, noise: float, seconds: float | None = None) -> str:
+        """The status line from a stats dict (samples_per_pixel, seconds, rays_per_second,
+        tiles and the tile shown); `seconds` defaults to the figures'."""
+        st = self.settings
+        seconds = figures["seconds"] if seconds is None else seconds
+        text = f"Sample {figures['samples_per_pixel']:.1f}/{st.samples}"
+        if figures.get("tiles", 1) > 1:
+            text += f" | Tile {figures['tile']}/{figures['tiles']}"
+        text += f" | {format_seconds(seconds)} | {figures['rays_per_second'] / 1e6:.2f} M rays/s"
+        if math.isfinite(noise):  # unknown until every pixel traced has 2 samples
             text += f" | noise {format_percent(noise)}"
             if st.noise_target:
                 text += f" (target {format_percent(st.noise_target)})"
         return text
 
-    def stop_reason(self, film: Film, cancelled: bool) -> str:
-        st, s = self.settings, film.stats
+    def stop_reason(self, figures: dict, cancelled: bool) -> str:
+        st = self.settings
         if cancelled:
             return "cancelled"
-        if s.get("nothing_to_trace"):
+        if figures.get("nothing_to_trace"):
             return "nothing_to_trace"
-        if self.timed_out or (st.time_limit and s["seconds"] >= st.time_limit):
+        if figures.get("time_limit_reached"):
             return "time_limit"
-        if st.noise_target and s.get("noise_target_met"):
+        if st.noise_target and figures.get("noise_target_met"):
             return "noise_target"
         return "samples"
 
-    def finish(self, film: Film, cancelled: bool, write_seconds: float, wall: float) -> None:
-        s = film.stats
-        # The kernel sets it when its loop ends; not when the loop was closed by Ctrl-C.
-        noise = s.get("rel_rmse_estimate")
-        if noise is None:
-            noise = film.relative_rmse_estimate()
-        reason = self.stop_reason(film, cancelled)
+    def finish(self, figures: dict | None, cancelled: bool, wall: float) -> None:
+        """The final status line, last_stats and the console line; `figures` the image's
+        (TiledRender.stats()), None when nothing was traced."""
+        s = figures if figures is not None else image_stats([], self.width * self.height, 0)
+        reason = self.stop_reason(s, cancelled)
         last_stats.update(
             samples_per_pixel=s["samples_per_pixel"],
-            image_samples_min=int(film.count.min()) if film.count.size else 0,
-            image_samples_max=int(film.count.max()) if film.count.size else 0,
+            image_samples_min=s["count_min"],
+            image_samples_max=s["count_max"],
             samples=s["samples"],
             seconds=s["seconds"],
             rays_per_second=s["rays_per_second"],
-            rel_rmse_estimate=noise,
+            rel_rmse_estimate=s["rel_rmse_estimate"],
             adaptive_shrinkage=s.get("adaptive_shrinkage"),
             adaptive_rounds=s.get("adaptive_rounds"),
             noise_target=self.settings.noise_target,
             time_limit=self.settings.time_limit,
             stop_reason=reason,
+            tiles=s["tiles"],
+            tiles_traced=s["tiles_traced"],
             display_seconds=self.display.seconds,
             display_updates=self.display.runs,
             noise_seconds=self.noise_throttle.seconds,
             noise_updates=self.noise_throttle.runs,
             trace_seconds=self.trace_seconds,
-            final_write_seconds=write_seconds,
+            final_write_seconds=self.write_seconds,
             wall_seconds=wall,
             cancelled=cancelled,
-            width=film.width,
-            height=film.height,
+            width=self.width,
+            height=self.height,
         )
         # Tracing time as the user counts it: up to the stop, batches dropped at a stop included.
-        text = self.text(film, noise, max(self.trace_seconds, s["seconds"]))
+        figures = {**s, "tile": s["tiles_traced"]}
+        text = self.text(figures, s["rel_rmse_estimate"], max(self.trace_seconds, s["seconds"]))
         if reason != "samples":
             text += " | " + reason.replace("_", " ")
         last_stats["status"] = text
         self.engine.update_stats("", text)
         self.engine.update_progress(1.0)
-        if self.engine.is_preview:
-            return  # one line per thumbnail, for every material edit, would flood the console
+        if not self.engine.is_preview:  # a line per thumbnail, per material edit, would flood
+            self._print(text, s)
+
+    def _print(self, text: str, s: dict) -> None:
         share = (self.display.seconds + self.noise_throttle.seconds) / max(s["seconds"], 1e-9)
         print(
-            f"Ember: {film.width}x{film.height}, {text}; progressive display "
+            f"Ember: {self.width}x{self.height}, {text}; progressive display "
             f"{self.display.seconds:.3f} s in {self.display.runs} refreshes, noise estimate "
             f"{self.noise_throttle.seconds:.3f} s in {self.noise_throttle.runs} "
-            f"({100 * share:.2f}% of tracing together), final write {write_seconds:.3f} s",
+            f"({100 * share:.2f}% of tracing together), final write {self.write_seconds:.3f} s",
             flush=True,
         )
 
 
 def progressive_noise(film: Film) -> float:
-    """The image's estimated relative RMSE, from every k-th row so it reads ~NOISE_PIXELS."""
-    row_step = max(1, round(film.height * film.width / NOISE_PIXELS))
-    return film.relative_rmse_estimate(row_step)
+    """The film's estimated relative RMSE from every k-th row, so it reads ~NOISE_PIXELS
+    (kernel/film.py; the rows a film without every pixel's second moment keeps)."""
+    return film.relative_rmse_estimate(noise_row_step(film.height, film.width))
 
 
 def format_seconds(seconds: float) -> str:

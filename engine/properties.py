@@ -174,6 +174,17 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         soft_max=1 << 20,
         max=1 << 24,
     )
+    # Cycles' Performance > Memory > Tile Size: the same name, default and range.
+    tile_size: IntProperty(
+        name="Tile Size",
+        description=(
+            "Render in square tiles of this many pixels a side: memory grows with the tile, "
+            "not the image. The image does not depend on it"
+        ),
+        default=2048,
+        min=8,
+        max=8192,
+    )
 
 
 def _update_render_passes(self, context) -> None:

@@ -9,6 +9,8 @@ kernel/camera/camera.h), 1e10 where the camera ray escaped (Cycles' background d
 Noise is the standard error of each pixel's Combined colour (Film.standard_error, in the same
 units as Combined, premultiplied like it with a transparent film).
 Adding a pass is one row of PASSES: its Blender name, channels, kind, fill function and switch.
+The passes a view layer enables decide which accumulators the film keeps (`film_layout`), and
+every fill works in bands of rows, so writing a pass adds no full-size temporary.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kernel import Film, Scene
+from ..kernel import Film, FilmLayout, Scene
 from ..kernel.film import variance_of_mean
 
 # Cycles writes this depth where a camera ray hits nothing (the background).
@@ -47,6 +49,12 @@ class PassSpec:
     progressive: bool = False
 
 
+def row_bands(height: int) -> list[slice]:
+    """Image rows in bands of BAND_ROWS: each band's float64 temporaries stay in cache and the
+    whole pass never holds a full-size one."""
+    return [slice(r0, min(r0 + BAND_ROWS, height)) for r0 in range(0, height, BAND_ROWS)]
+
+
 def fill_combined(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     """RGBA = mean radiance, alpha 1. With a transparent film, camera rays that escape carry no
     colour and alpha 0: the kernel adds the world radiance W to every escaped camera ray with
@@ -54,35 +62,39 @@ def fill_combined(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     W (n - alpha_sum) to a pixel's sum; removing it leaves the premultiplied surface colour.
 
     Refreshed during the render, so it reads the film's accumulators directly instead of
-    film.mean(): no full-size float64 temporaries (measured 3-10x faster at 1080p)."""
+    film.mean(), in bands (measured 3-10x faster at 1080p than whole-image temporaries)."""
     shape = (film.height, film.width)
-    inv_n = (1.0 / np.maximum(film.count, 1)).reshape(shape)
-    total = film.sum.reshape(*shape, 3)
+    count, total = film.count.reshape(shape), film.sum.reshape(*shape, 3)
+    alpha_sum = film.alpha_sum.reshape(shape) if ctx.transparent else None
     world = np.asarray(ctx.scene.world_radiance) if ctx.transparent else np.zeros(3)
-    escaped = (film.count - film.alpha_sum).reshape(shape) if world.any() else None
-    for c in range(3):
-        if escaped is None or world[c] == 0:
-            np.multiply(total[..., c], inv_n, out=out[..., c], casting="same_kind")
+    for rows in row_bands(film.height):
+        inv_n = 1.0 / np.maximum(count[rows], 1)
+        escaped = count[rows] - alpha_sum[rows] if world.any() else None
+        for c in range(3):
+            if escaped is None or world[c] == 0:
+                np.multiply(total[rows, :, c], inv_n, out=out[rows, :, c], casting="same_kind")
+            else:
+                # Clamp: the subtraction is exact up to rounding, which can leave -1e-17.
+                colour = np.maximum(total[rows, :, c] - world[c] * escaped, 0.0)
+                np.multiply(colour, inv_n, out=out[rows, :, c], casting="same_kind")
+        if alpha_sum is not None:
+            np.multiply(alpha_sum[rows], inv_n, out=out[rows, :, 3], casting="same_kind")
         else:
-            # Clamp: the subtraction is exact up to rounding, which can leave -1e-17.
-            colour = np.maximum(total[..., c] - world[c] * escaped, 0.0)
-            np.multiply(colour, inv_n, out=out[..., c], casting="same_kind")
-    if ctx.transparent:
-        np.multiply(film.alpha_sum.reshape(shape), inv_n, out=out[..., 3], casting="same_kind")
-    else:
-        out[..., 3] = 1.0
+            out[rows, :, 3] = 1.0
 
 
 def fill_depth(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     """Z: the kernel's depth is already camera-space depth along the view axis."""
-    depth = film.depth()
-    out[..., 0] = np.where(np.isfinite(depth), depth, BACKGROUND_DEPTH)
+    for rows in row_bands(film.height):
+        depth = film.depth(rows)
+        out[rows, :, 0] = np.where(np.isfinite(depth), depth, BACKGROUND_DEPTH)
 
 
 def fill_normal(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     """XYZ: mean world-space shading normal at the camera hit, facing the camera; 0 where rays
     escaped (as Cycles' Normal pass, which also averages without renormalising)."""
-    out[:] = film.normal()
+    for rows in row_bands(film.height):
+        out[rows] = film.normal(rows)
 
 
 def fill_noise(film: Film, ctx: PassContext, out: np.ndarray) -> None:
@@ -96,14 +108,16 @@ def fill_noise(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     whose temporaries stay in cache (1080p: ~95 ms against ~130 ms with whole-image
     temporaries, measured interleaved on the shared 2-core machine)."""
     h, w = film.height, film.width
+    if not film.has_all_moments:
+        raise ValueError("the Noise pass needs a film with every pixel's second moment")
     count = film.count.reshape(h, w)
     total = film.sum.reshape(h, w, 3)
     total_sq = film.sum_sq.reshape(h, w, 3)
-    escaped_all = (film.count - film.alpha_sum).reshape(h, w)
+    alpha_sum = film.alpha_sum.reshape(h, w) if ctx.transparent else None
     world = np.asarray(ctx.scene.world_radiance) if ctx.transparent else np.zeros(3)
-    for r0 in range(0, h, BAND_ROWS):
-        rows = slice(r0, r0 + BAND_ROWS)
-        n, escaped = count[rows], escaped_all[rows]
+    for rows in row_bands(h):
+        n = count[rows]
+        escaped = n - alpha_sum[rows] if world.any() else None
         for c in range(3):
             s, q = total[rows, :, c], total_sq[rows, :, c]
             if world[c] != 0:
@@ -128,6 +142,25 @@ def use_pass_noise(view_layer) -> bool:
     """view_layer.ember.use_pass_noise (False on a layer without Ember's settings)."""
     settings = getattr(view_layer, "ember", None)
     return bool(settings is not None and settings.use_pass_noise)
+
+
+def film_layout(view_layer, transparent: bool) -> FilmLayout:
+    """The accumulators this view layer's passes read: alpha for a transparent film, depth and
+    normals for their passes, every pixel's second moment for the Noise pass, else only the
+    rows the status line's noise estimate reads (a few percent of them). The kernel adds what
+    adaptive sampling needs."""
+    return FilmLayout(
+        alpha=transparent,
+        depth=bool(view_layer.use_pass_z),
+        normal=bool(view_layer.use_pass_normal),
+        cost=False,
+        moments="all" if use_pass_noise(view_layer) else "estimate",
+    )
+
+
+def pass_channels(view_layer) -> int:
+    """Float channels of the passes this view layer receives (Combined's 4 included)."""
+    return sum(len(spec.channels) for spec in PASSES if spec.enabled(view_layer))
 
 
 def register_passes(engine, scene, view_layer) -> None:

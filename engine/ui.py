@@ -135,6 +135,7 @@ class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
     def draw(self, context) -> None:
         layout = split(self.layout)
         layout.prop(context.scene.ember, "batch_size")
+        layout.prop(context.scene.ember, "tile_size")  # where Cycles shows its Tile Size
 
 
 class EMBER_RENDER_PT_performance_viewport(EmberPanel, bpy.types.Panel):

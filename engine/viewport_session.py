@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from ..kernel import Camera, Renderer, RenderSettings, Scene
+from ..kernel import Camera, FilmLayout, Renderer, RenderSettings, Scene
 from ..kernel.integrator import PreparedScene
 from .result import PassContext, fill_combined
 from .throttle import Throttle
@@ -262,7 +262,11 @@ class ViewportSession:
                 time_limit=0.0,
                 noise_target=0.0,
             )
-            renderer = Renderer(view.scene, settings, prepared=view)
+            # The viewport shows Combined only: colour sums and counts, alpha when transparent.
+            layout = FilmLayout(
+                alpha=job.transparent, depth=False, normal=False, cost=False, moments="none"
+            )
+            renderer = Renderer(view.scene, settings, prepared=view, layout=layout)
             try:
                 if not self._trace_level(job, renderer, divider, final):
                     return False

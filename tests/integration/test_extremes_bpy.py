@@ -6,7 +6,8 @@ Oracles: exact counts (triangles skipped = loop triangles touching a NaN/Inf ver
 black (no light, zero or negative power, a camera inside a closed box), the exported arrays
 (mirrored objects keep geometric and shading normals on one side; mirrored area lights still
 face their local -Z, as Cycles), mirror symmetry of the rendered image (z-test of the
-difference), and the film being finite and fully sampled at 1x1 and at 8K with 1 sample.
+difference), and the film being finite and fully sampled at 1x1 and at 8K with 1 sample
+(in tiles).
 """
 
 from __future__ import annotations
@@ -47,8 +48,8 @@ def films(monkeypatch) -> list:
 
 
 def assert_finite(film) -> None:
-    for name in ("sum", "sum_sq", "count", "alpha_sum", "depth_sum", "normal_sum"):
-        assert np.isfinite(getattr(film, name)).all(), name
+    for name, accumulator in film.accumulators().items():
+        assert np.isfinite(accumulator).all(), name
 
 
 def stage(scene, size: int = 8, samples: int = 4):
@@ -280,17 +281,18 @@ def test_one_by_one_pixel_through_the_engine(ember_engine, films) -> None:
 
 @pytest.mark.slow
 def test_8k_with_one_sample_through_the_engine(ember_engine, films) -> None:
-    """7680 x 4320 with 1 sample: every pixel sampled once, the result finite (Blender's
-    buffers plus the film's 104 bytes a pixel: measured 5.8 GB peak RSS, ~10 minutes)."""
+    """7680 x 4320 with 1 sample, in 4 x 3 tiles of 2048 px: every pixel sampled once, the
+    result finite (benchmarks/memory.py measures its memory: docs/memory/README.md)."""
     scene = stage(ember_engine, samples=1)
     scene.render.resolution_x, scene.render.resolution_y = 7680, 4320
     scene.ember.max_bounces = 1
     sb.light(scene, "AREA", "Lamp", 50.0, (0.0, 0.0, 2.0), size=1.0)
     bpy.ops.render.render()
-    film, combined = films[-1]
-    assert film.mean().shape == (4320, 7680, 3) and (film.count == 1).all()
-    assert_finite(film) and np.isfinite(combined).all()
-    assert final.last_stats["samples_per_pixel"] == 1
+    assert len(films) == 12 and sum(film.count.size for film, _ in films) == 7680 * 4320
+    for film, combined in films:
+        assert (film.count == 1).all() and combined.size == film.count.size * 4
+        assert_finite(film) and np.isfinite(combined).all()
+    assert final.last_stats["samples_per_pixel"] == 1 and final.last_stats["tiles"] == 12
 
 
 # ---- camera inside an object -----------------------------------------------------------------
@@ -302,8 +304,9 @@ def test_camera_inside_a_closed_object_renders_black(ember_engine, films) -> Non
     sb.light(scene, "AREA", "Lamp", 50.0, (0.0, 0.0, 2.0), size=1.0)
     sb.light(scene, "SUN", "Sun", 3.0, (0.0, 0.0, 5.0))
     sb.set_world(scene, (1.0, 1.0, 1.0), 1.0)
+    scene.render.film_transparent = True  # the film keeps alpha: every camera ray hits
     bpy.ops.render.render()
     film, combined = films[-1]
     assert_finite(film)
     assert (film.alpha() == 1).all() and (film.mean() == 0).all()
-    assert (combined.reshape(-1, 4)[:, :3] == 0).all()
+    assert (combined.reshape(-1, 4) == [0, 0, 0, 1]).all()

@@ -108,8 +108,15 @@ def test_noise_pass_closed_form_at_coverage_edges(ember_engine, captured, transp
     diagonal_plane(ember_engine, size, spp, transparent)
     bpy.ops.render.render()
     noise, film = captured["Noise"], captured["film"]
-    a = film.alpha()[..., None]  # fraction of this pixel's camera rays that hit the plane
     hit, miss = ALBEDO * WORLD, (0.0 if transparent else 1.0) * WORLD
+    # The fraction a of this pixel's camera rays that hit the plane: the film's alpha, which an
+    # opaque film does not keep; there Combined = a hit + (1 - a) miss gives it.
+    if transparent:
+        a = film.alpha()[..., None]
+    else:
+        # Combined is float32; a is hits / spp, so rounding to a multiple of 1 / spp is exact.
+        a = ((captured["Combined"][..., :3] - miss) / (hit - miss)).mean(axis=2)[..., None]
+        a = np.round(a * spp) / spp
     expected = np.abs(hit - miss) * np.sqrt(a * (1 - a) / (spp - 1))
     assert ((a > 0) & (a < 1)).sum() >= size, "the edge should cross many pixels"
     np.testing.assert_allclose(noise, expected, rtol=1e-5, atol=1e-6)
@@ -199,8 +206,9 @@ def test_status_line_shows_the_noise_estimate(ember_engine, captured, monkeypatc
     texts = []
     text = final.Status.text
 
-    def spy(self, film, noise, seconds=None):
-        texts.append((film.count.min(), noise, text(self, film, noise, seconds)))
+    def spy(self, figures, noise, seconds=None):
+        # One batch is one sample of every pixel: samples per pixel is each pixel's count.
+        texts.append((figures["samples_per_pixel"], noise, text(self, figures, noise, seconds)))
         return texts[-1][2]
 
     monkeypatch.setattr(final.Status, "text", spy)
