@@ -21,9 +21,9 @@ from pathlib import Path
 from ..kernel import RenderSettings, TiledRender
 from ..kernel.render import PILOT_HALF_LAYOUT, film_layout
 
-# Peak memory of tracing one batch, per path: measured 187 B/path for 65536 paths of the
-# 1080p Cornell box at 1 and 8 bounces (peak RSS growth around integrator.trace_batch, its
-# arrays and its 32768-lane pool); doubled, as the integrator's layout may change.
+# Peak memory of tracing one batch, per path: measured 190 B/path for 65536 paths of the
+# 1080p Cornell box (benchmarks/memory.py: peak RSS growth around integrator.trace_batch, its
+# arrays and its lane pool; 187 at 1 bounce); doubled, as the integrator's layout may change.
 BATCH_BYTES_PER_PATH = 384
 GB = 1e9
 

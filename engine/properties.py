@@ -166,7 +166,7 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     batch_size: IntProperty(
         name="Batch Size",
         description=(
-            "Paths traced together, about 1 kB each, per thread. Larger: less overhead; "
+            "Paths traced together, about 0.2 kB each, per thread. Larger: less overhead; "
             "smaller: sooner refresh, less memory"
         ),
         default=1 << 16,

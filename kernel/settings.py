@@ -30,7 +30,8 @@ class RenderSettings:
     sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
     russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
         surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
-    batch_size: paths traced together; bounds memory (about 1 kB per path).
+    batch_size: paths traced together; bounds memory (190 bytes a path measured at 65536 paths,
+        benchmarks/memory.py).
     threads: worker threads; each traces whole batches (numpy and embree release the GIL).
     time_limit: seconds; no new batch starts after it (0 = none). The film keeps what is done.
     noise_target: relative RMSE the whole image should reach (0 = off; Film.relative_rmse_estimate
