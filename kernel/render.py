@@ -145,55 +145,27 @@ class Renderer:
             self.prepared.close()
             return
         work = self._adaptive_work() if self.adaptive else self._uniform_work()
-        inflight: deque = deque()
-        waiting = False  # at a barrier: submit nothing until the in-flight batches are splatted
         pool = self._pool = ThreadPoolExecutor(st.threads)
-
-        def submit() -> None:
-            # A loop, not a recursive call at a barrier: a closure that calls itself refers to
-            # itself, a cycle that kept this renderer's film alive until Python's cycle
-            # collector ran (large arrays do not prompt it: a tiled 8K render kept every
-            # tile's film, +0.6 GB).
-            nonlocal waiting
-            while True:
-                if st.time_limit and time.perf_counter() - t0 >= st.time_limit:
-                    return
-                if waiting:
-                    if inflight:
-                        return
-                    waiting = False
-                nxt = next(work, False)
-                if nxt is BARRIER:
-                    waiting = True
-                    continue
-                if nxt is not False:
-                    inflight.append(pool.submit(trace_batch, self.prepared, *nxt))
-                return
+        feed = _Feeder(self.prepared, work, pool, t0 + st.time_limit if st.time_limit else None)
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())
 
         self._stop_requested = stop_requested  # the adaptive decisions poll it too
-
-        for _ in range(st.threads):
-            submit()
+        feed.refill(st.threads)
         try:
-            while inflight:
-                res = _wait(inflight[0], stop_requested)
+            while feed.inflight:
+                res = _wait(feed.inflight[0], stop_requested)
                 if res is None:
                     break  # cancelled while a batch was tracing: drop it, keep the film
-                # The finished batch stays in `inflight` until splatted, so a barrier reached by
+                # The finished batch stays in flight until splatted, so a barrier reached by
                 # this submit waits for it: the next round's decisions must see its samples.
-                if not waiting:
-                    submit()  # keep the workers busy while this batch is splatted
+                if not feed.waiting:
+                    feed.submit()  # keep the workers busy while this batch is splatted
                 self._splat(res)
                 self._update_stats(res, time.perf_counter() - t0)
-                inflight.popleft()
-                while len(inflight) < st.threads:
-                    before = len(inflight)
-                    submit()  # refill, e.g. once a barrier has cleared
-                    if len(inflight) == before:
-                        break
+                feed.inflight.popleft()
+                feed.refill(st.threads)  # e.g. once a barrier has cleared
                 yield self.film
                 if stop_requested():
                     break
@@ -253,6 +225,44 @@ class Renderer:
         s["samples_per_pixel"] = s["samples"] / self.film.count.size
         s["samples_per_second"] = s["samples"] / max(seconds, 1e-9)
         s["rays_per_second"] = total_rays / max(seconds, 1e-9)
+
+
+class _Feeder:
+    """Submits the work stream's batches to the pool until `deadline` (perf_counter(), None
+    for none); after a BARRIER, nothing until the batches in flight are splatted. A class, not
+    a closure that calls itself at a barrier: such a closure refers to itself, a cycle that kept
+    the renderer's film alive until Python's cycle collector ran (large arrays do not prompt
+    it: a tiled 8K render kept every tile's film, +0.6 GB)."""
+
+    def __init__(self, prepared: PreparedScene, work, pool, deadline: float | None) -> None:
+        self.prepared, self.work, self.pool, self.deadline = prepared, work, pool, deadline
+        self.inflight: deque = deque()
+        self.waiting = False  # at a barrier
+
+    def submit(self) -> None:
+        """Submit the next batch, if the time, the work and a barrier allow."""
+        while True:
+            if self.deadline is not None and time.perf_counter() >= self.deadline:
+                return
+            if self.waiting:
+                if self.inflight:
+                    return
+                self.waiting = False
+            nxt = next(self.work, False)
+            if nxt is BARRIER:
+                self.waiting = True
+                continue
+            if nxt is not False:
+                self.inflight.append(self.pool.submit(trace_batch, self.prepared, *nxt))
+            return
+
+    def refill(self, threads: int) -> None:
+        """Submit until a batch is in flight per thread, or nothing more may be submitted."""
+        while len(self.inflight) < threads:
+            before = len(self.inflight)
+            self.submit()
+            if len(self.inflight) == before:
+                return
 
 
 def film_layout(layout: FilmLayout, settings: RenderSettings) -> FilmLayout:

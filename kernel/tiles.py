@@ -17,6 +17,11 @@ Stopping rules across tiles:
   decision over the whole image could move samples between tiles and spend fewer, but would need
   every pixel's statistics at once: the memory tiles avoid.
 - cancel: the tiles done stay, the current one keeps its samples, the rest are not traced.
+
+The image's noise estimate is the tiles' combined by pixel count (`combined_noise`). Each
+tile's pads its 3x3 neighbourhoods at the tile's own edges, so it differs a little from the
+untiled estimate (measured on the 64 px Cornell boxes at 16 spp: within 0.03% with 8 to 32 px
+tiles under the large light, 0.2-1.5% under the small one; pixel values do not differ at all).
 """
 
 from __future__ import annotations

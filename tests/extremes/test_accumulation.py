@@ -22,6 +22,7 @@ from __future__ import annotations
 import gc
 import sys
 import threading
+import weakref
 
 import numpy as np
 import pytest
@@ -34,6 +35,7 @@ from ember.kernel import (
     Renderer,
     RenderSettings,
     Scene,
+    TiledRender,
     render,
     scenes,
 )
@@ -147,6 +149,34 @@ def test_repeated_renders_do_not_leak() -> None:
     # show. Allocator noise on a shared machine stays well under this bound.
     assert growth < 32 * 2**20, f"RSS grew {growth / 2**20:.1f} MB over 40 renders"
     assert threading.active_count() <= threads, (threading.active_count(), threads)
+
+
+@pytest.mark.parametrize("noise_target", [0.0, 0.3])
+def test_a_finished_render_frees_its_film_without_the_cycle_collector(noise_target) -> None:
+    """Reference counting alone frees a renderer's film once the caller drops it: Python's cycle
+    collector runs on object counts, which a few large arrays do not prompt, so a cycle through
+    a renderer kept every tile's film of a tiled 8K render alive (+0.6 GB). Also for a tile,
+    whose stop poll refers back to it, and with adaptive sampling's barriers."""
+    scene = scenes.cornell_box(resolution=16)
+    st = RenderSettings(samples=32, noise_target=noise_target, adaptive_min_samples=8)
+    gc.collect()
+    gc.disable()
+    try:
+        renderer = Renderer(scene, st)
+        passes = sum(1 for _ in renderer.passes())  # (a loop variable would hold the film)
+        renderer.wait_idle()
+        film = weakref.ref(renderer.film)
+        del renderer
+        assert passes and film() is None
+        tiled = TiledRender(scene, st, 8)
+        for tile in tiled.tiles():
+            passes = sum(1 for _ in tile.passes(lambda: False))
+            tile.renderer.wait_idle()
+            film = weakref.ref(tile.film)
+        del tile
+        assert passes and film() is None
+    finally:
+        gc.enable()
 
 
 def test_rejected_samples_are_counted_and_never_written(monkeypatch) -> None:
