@@ -60,7 +60,7 @@ def estimate(tiled: TiledRender, settings: RenderSettings, channels: int) -> Mem
 def available_bytes() -> float | None:
     """Memory the system can give this process without swapping: Linux's MemAvailable
     (proc(5): "an estimate of how much memory is available for starting new applications,
-    without swapping"), lowered to what a cgroup v2 limit leaves (containers); None where
+    without swapping"), lowered to what a cgroup memory limit leaves (containers); None where
     neither can be read (other systems: the render is not checked)."""
     free = _meminfo_available()
     limit = _cgroup_left()
@@ -80,7 +80,9 @@ def _meminfo_available() -> float | None:
 
 
 def _cgroup_left() -> float | None:
-    """memory.max - memory.current of this process's cgroup (v2), None when unlimited."""
+    """What this process's memory cgroup leaves: limit - usage, from cgroup v2's memory.max and
+    memory.current, else v1's memory.limit_in_bytes and memory.usage_in_bytes as a container
+    mounts them (/sys/fs/cgroup/memory); None when unlimited or unknown."""
     try:
         rel = Path("/proc/self/cgroup").read_text().strip().split("::", 1)[1]
         group = Path("/sys/fs/cgroup") / rel.lstrip("/")
@@ -89,6 +91,14 @@ def _cgroup_left() -> float | None:
             return None
         return float(limit) - float((group / "memory.current").read_text())
     except (OSError, IndexError, ValueError):
+        pass
+    try:
+        v1 = Path("/sys/fs/cgroup/memory")
+        limit = float((v1 / "memory.limit_in_bytes").read_text())
+        if limit >= 2.0**62:  # the kernel's "no limit" (PAGE_COUNTER_MAX pages)
+            return None
+        return limit - float((v1 / "memory.usage_in_bytes").read_text())
+    except (OSError, ValueError):
         return None
 
 
