@@ -209,13 +209,24 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     batch_size: IntProperty(
         name="Batch Size",
         description=(
-            "Paths traced together, about 1 kB each, per thread. Larger: less overhead; "
+            "Paths traced together, about 0.2 kB each, per thread. Larger: less overhead; "
             "smaller: sooner refresh, less memory"
         ),
         default=1 << 16,
         min=1024,
         soft_max=1 << 20,
         max=1 << 24,
+    )
+    # Cycles' Performance > Memory > Tile Size: the same name, default and range.
+    tile_size: IntProperty(
+        name="Tile Size",
+        description=(
+            "Render in square tiles of this many pixels a side: memory grows with the tile, "
+            "not the image. The image does not depend on it"
+        ),
+        default=2048,
+        min=8,
+        max=8192,
     )
 
 

@@ -95,7 +95,7 @@ def trace_batch(
     clamp = (st.clamp_direct / ps.radiance_scale, st.clamp_indirect / ps.radiance_scale)
     out = Outputs(n, track_cost, clamp)
     lanes = min(n, LANES)
-    seeds = ps.sampler.pixel_seeds(pixel)
+    seeds = ps.sampler.pixel_seeds(ps.scene.camera.frame_pixel(pixel))
     rev = ps.sampler.reversed_samples(sample)
     paths, started = PathState.empty(), 0
     while True:

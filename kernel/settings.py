@@ -38,7 +38,8 @@ class RenderSettings:
         fireflies at the cost of energy.
     russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
         surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
-    batch_size: paths traced together; bounds memory (about 1 kB per path).
+    batch_size: paths traced together; bounds memory (190 bytes a path measured at 65536 paths,
+        benchmarks/memory.py).
     threads: how many batches trace at once, on threads of this process or worker processes.
     workers: "threads", "processes" (each with its own copy of the scene: scales past the GIL,
         costs a start-up of about half a second), or "auto" (workers.py says when).
