@@ -252,6 +252,22 @@ class EmberViewLayerSettings(bpy.types.PropertyGroup):
     )
 
 
+class EmberWorldSettings(bpy.types.PropertyGroup):
+    """Ember's settings of one world (`world.ember`)."""
+
+    map_resolution: IntProperty(
+        name="Map Resolution",
+        description=(
+            "Width of the map a Sky Texture or other world graph is rendered to before it "
+            "lights the scene"
+        ),
+        default=1024,
+        min=64,
+        soft_max=4096,
+        max=16384,
+    )
+
+
 def render_threads(render) -> int:
     """Blender's own render threads (Render Properties > Performance > Threads), which
     `blender -t N` sets: `render.threads` is the fixed count in FIXED mode and the detected
@@ -348,7 +364,7 @@ def move_legacy_threads(*args) -> None:
             )
 
 
-CLASSES = (EmberSceneSettings, EmberViewLayerSettings)
+CLASSES = (EmberSceneSettings, EmberViewLayerSettings, EmberWorldSettings)
 
 
 def register() -> None:
@@ -356,12 +372,14 @@ def register() -> None:
         bpy.utils.register_class(cls)
     bpy.types.Scene.ember = PointerProperty(type=EmberSceneSettings, name="Ember")
     bpy.types.ViewLayer.ember = PointerProperty(type=EmberViewLayerSettings, name="Ember")
+    bpy.types.World.ember = PointerProperty(type=EmberWorldSettings, name="Ember")
     bpy.app.handlers.load_post.append(move_legacy_threads)
 
 
 def unregister() -> None:
     if move_legacy_threads in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.remove(move_legacy_threads)
+    del bpy.types.World.ember
     del bpy.types.ViewLayer.ember
     del bpy.types.Scene.ember
     for cls in reversed(CLASSES):

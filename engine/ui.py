@@ -192,6 +192,20 @@ class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
         col.prop(view_layer.ember, "use_pass_noise")
 
 
+class EMBER_WORLD_PT_settings(EmberPanel, bpy.types.Panel):
+    bl_label = "Settings"
+    bl_context = "world"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        return context.engine in cls.COMPAT_ENGINES and context.world is not None
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        layout.prop(context.world.ember, "map_resolution")
+
+
 CLASSES = (
     EMBER_RENDER_PT_sampling,
     EMBER_RENDER_PT_light_paths,
@@ -203,6 +217,7 @@ CLASSES = (
     EMBER_RENDER_PT_performance_memory,
     EMBER_RENDER_PT_performance_viewport,
     EMBER_VIEW_LAYER_PT_passes,
+    EMBER_WORLD_PT_settings,
 )
 
 

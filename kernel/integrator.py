@@ -199,8 +199,10 @@ def _area_light_hits(ps, paths, t_surface, camera, out) -> None:
 
 
 def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Outputs) -> None:
-    """World and soft-sun radiance for rays that leave the scene (each light its own MIS)."""
-    if lanes.size == 0 or not (ps.world.present or ps.soft_suns.size):
+    """World, environment and soft-sun radiance for rays that leave the scene (each light its
+    own MIS)."""
+    env = ps.environment
+    if lanes.size == 0 or not (ps.world.present or env is not None or ps.soft_suns.size):
         return
     d = gather(paths.d, lanes)
     le = np.zeros((3, lanes.size))
@@ -208,6 +210,8 @@ def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Out
     if ps.world.present:
         pdf = np.full(lanes.size, F32(ps.world.pdf()))
         le += ps.world.radiance * emission_weight(ps, prev_pdf, prev_delta, pdf)
+    if env is not None:
+        le += env.radiance(d) * emission_weight(ps, prev_pdf, prev_delta, env.pdf(d))
     camera = paths.depth[lanes] == 0
     suns = ps.lights.suns
     for s in ps.soft_suns:

@@ -3,9 +3,9 @@
 Each kind of light owns its sampling, its emission lookup and its pdf: emitting triangles (mesh
 emitters, two-sided, and Blender area lights, one-sided), point and spot lights (delta, or of
 radius r as a sphere or as Blender's soft-falloff disk, Cycles' light/point.h), suns (delta or
-a cone of half-angle a) and a uniform world. One alias table over every light ("entries"),
-weighted by emitted power, picks which one a sample goes to (PBRT 4th ed. section 12.6.2,
-power light sampler; the seed renderer did the same).
+a cone of half-angle a), a uniform world and an environment image (environment.py). One alias
+table over every light ("entries"), weighted by emitted power, picks which one a sample goes to
+(PBRT 4th ed. section 12.6.2, power light sampler; the seed renderer did the same).
 
 Conventions: the kernel frame (prepare.py) and radiance divided by the scene's radiance scale;
 every pdf is per steradian at the shading point and already includes the light's selection
@@ -36,7 +36,7 @@ from .sampling import (
 )
 from .vec import ALL, F32, dot, frame, gather, normalize, scatter, select
 
-KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD = 0, 1, 2, 3
+KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD, KIND_ENVIRONMENT = 0, 1, 2, 3, 4
 # Solid-angle sampling of triangles where they subtend between these (sr): below, area sampling
 # is about as good and Arvo's trigonometry loses precision in float32 (sampling.py); near a
 # hemisphere the warp degenerates (pbrt-v4 Triangle::MaxSphericalSampleArea). pbrt's lower
@@ -428,18 +428,24 @@ class LightSampler:
     unlit scene (`empty`). include_area=False (BSDF-only rendering) leaves lights BSDF rays can
     hit to BSDF sampling; delta lights, which no BSDF ray reaches, are still sampled."""
 
-    def __init__(self, triangles, points, suns, world, include_area: bool = True) -> None:
+    def __init__(
+        self, triangles, points, suns, world, environment=None, include_area: bool = True
+    ) -> None:
         self.triangles, self.points, self.suns, self.world = triangles, points, suns, world
+        self.environment = environment
         w_tri = triangles.power
         w_point = points.power
         w_sun = suns.power
         w_world = np.array([world.power]) if world.present else np.zeros(0)
+        has_env = environment is not None and environment.present
+        w_env = np.array([environment.power]) if has_env else np.zeros(0)
         if not include_area:
             w_tri = np.zeros_like(w_tri)
             w_point = np.where(points.radius > 0, 0.0, w_point)
             w_sun = np.where(suns.soft, 0.0, w_sun)
             w_world = np.zeros_like(w_world)
-        parts = (w_tri, w_point, w_sun, w_world)
+            w_env = np.zeros_like(w_env)
+        parts = (w_tri, w_point, w_sun, w_world, w_env)
         weights = np.concatenate(parts)
         self.kind = np.concatenate([np.full(w.size, k, np.int8) for k, w in enumerate(parts)])
         self.local = np.concatenate([np.arange(w.size) for w in parts])
@@ -452,11 +458,14 @@ class LightSampler:
         points.pmf = self.pmf[starts[1] : starts[2]]
         suns.pmf = self.pmf[starts[2] : starts[3]]
         world.pmf = float(self.pmf[starts[3]]) if w_world.size else 0.0
+        if has_env:
+            environment.pmf = float(self.pmf[starts[4]])
         self.by_kind = {
             KIND_TRIANGLE: triangles,
             KIND_POINT: points,
             KIND_SUN: suns,
             KIND_WORLD: world,
+            KIND_ENVIRONMENT: environment,
         }
         present = np.unique(self.kind[self.pmf > 0]) if not self.empty else []
         self.kinds_present = [int(k) for k in present]

@@ -20,11 +20,13 @@ import numpy as np
 
 from .accel import Accel
 from .camera import PixelFilter, generate_rays
+from .environment import EnvironmentEmitter
 from .geometry import Triangles, scene_bounds, unit_scale
 from .lights import LightSampler, PointEmitters, SunEmitters, TriangleEmitters, WorldEmitter
 from .sampler import Sampler
 from .scene import MATERIAL_MIRROR, Scene
 from .settings import RenderSettings
+from .textures import srgb_to_linear
 from .vec import F32
 
 
@@ -65,6 +67,11 @@ def radiance_scale(scene: Scene, frame: Frame) -> float:
         sun_le,
         np.asarray(scene.world_radiance)[None],
     ]
+    env = scene.environment
+    if env is not None:
+        peak = float(env.image.max())
+        peak = float(srgb_to_linear(np.float32(peak))) if env.encoding == "srgb" else peak
+        values.append(env.strength * peak)
     peak = max((float(v.max()) for v in values if v.size), default=0.0)
     if not (np.isfinite(peak) and peak > 0):
         return 1.0
@@ -129,11 +136,18 @@ class PreparedScene:
             intensity=pts.intensity * frame.scale**2 / r_scale,
         )
         suns = replace(scene.sun_lights, irradiance=scene.sun_lights.irradiance / r_scale)
+        environment = None
+        if scene.environment is not None:
+            importance = st.environment_sampling == "importance"
+            environment = EnvironmentEmitter(scene.environment, r_scale, frame.radius, importance)
+            environment = environment if environment.present else None
+        self.environment = environment
         self.lights = LightSampler(
             TriangleEmitters(emitters, radiance, two_sided, solid_angle),
             PointEmitters(points),
             SunEmitters(suns, frame.radius),
             WorldEmitter(np.asarray(scene.world_radiance) / r_scale, frame.radius),
+            environment,
             include_area=st.strategy != "bsdf",
         )
         # Emitter entry of each main-BVH and light-BVH triangle, for the MIS pdf lookup.
@@ -155,6 +169,7 @@ class PreparedScene:
             and not self.light_camera_visible.any()
             and not (pts.camera_visible & (pts.radius > 0)).any()
             and not self.world.present
+            and self.environment is None
             and not suns.camera_visible[self.soft_suns].any()
         )
 

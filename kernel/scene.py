@@ -386,10 +386,69 @@ class SunLights:
         object.__setattr__(self, "camera_visible", vis)
 
 
+PROJECTIONS = ("equirectangular", "mirror_ball")
+
+
+@dataclass(frozen=True)
+class Environment:
+    """An image around the scene (Blender's Environment Texture in the world): the radiance
+    arriving from direction d is strength x image(projection(normalize(texture_from_world d))).
+
+    image: (H, W, 3) scene-linear RGB radiance, float16 or float32 (textures.compact), row 0 at
+        the bottom (Blender's pixel order); non-negative, at most MAX_RADIANCE.
+    projection: "equirectangular" (Cycles': u = (pi - atan2(y, x)) / 2 pi, so the image's
+        middle column looks along +X; v = 1 - theta / pi from the zenith +Z) or "mirror_ball"
+        (an orthographic photo of a mirror ball, seen from -Y).
+    interpolation / extension: textures.py's; Cycles reads environment images with "repeat".
+    encoding: "linear", or "srgb" for values stored sRGB-encoded and decoded after each lookup
+        (textures.py: Cycles' treatment of 8-bit colour images).
+    texture_from_world: (3, 3) invertible linear map of directions (the Mapping node's rotation
+        and scale).
+    strength: (3,) the Background's strength and colour factor, non-negative.
+    """
+
+    image: np.ndarray
+    projection: Literal["equirectangular", "mirror_ball"] = "equirectangular"
+    interpolation: Literal["closest", "linear", "cubic"] = "linear"
+    extension: Literal["repeat", "extend", "clip", "mirror"] = "repeat"
+    encoding: Literal["linear", "srgb"] = "linear"
+    texture_from_world: np.ndarray = field(default_factory=lambda: np.eye(3))
+    strength: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+    def __post_init__(self) -> None:
+        img = np.asarray(self.image)
+        if img.dtype not in (np.float16, np.float32):
+            img = _array("environment.image", img, np.float32, (None, None, 3))
+        img = np.ascontiguousarray(img)
+        if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] < 1 or img.shape[1] < 1:
+            raise SceneError(f"environment.image: expected shape (H, W, 3), got {img.shape}")
+        # float16 stops at 65504, far below MAX_RADIANCE: only its sign and finiteness matter.
+        check = _require_nonnegative if img.dtype == np.float16 else _require_radiance
+        check("environment.image", img)
+        for name, value, choices in (
+            ("projection", self.projection, PROJECTIONS),
+            ("interpolation", self.interpolation, ("closest", "linear", "cubic")),
+            ("extension", self.extension, ("repeat", "extend", "clip", "mirror")),
+            ("encoding", self.encoding, ("linear", "srgb")),
+        ):
+            if value not in choices:
+                raise SceneError(f"environment.{name}: {value!r} is not one of {choices}")
+        m = _array("environment.texture_from_world", self.texture_from_world, np.float64, (3, 3))
+        _require_finite("environment.texture_from_world", m)
+        if not abs(np.linalg.det(m)) > 1e-12 * max(float(np.abs(m).max()), 1e-300) ** 3:
+            raise SceneError("environment.texture_from_world: singular (a zero scale?)")
+        strength = _array("environment.strength", self.strength, np.float64, (3,))
+        _require_radiance("environment.strength", strength)
+        object.__setattr__(self, "image", img)
+        object.__setattr__(self, "texture_from_world", m)
+        object.__setattr__(self, "strength", strength)
+
+
 @dataclass(frozen=True)
 class Scene:
-    """Everything the kernel renders. `world_radiance` is a uniform environment (Blender's world
-    colour x strength); black means no environment light and costs nothing."""
+    """Everything the kernel renders. The world is `world_radiance`, a uniform environment
+    (Blender's world colour x strength; black means no environment light and costs nothing),
+    plus `environment`, an image around the scene, when there is one."""
 
     camera: Camera
     mesh: Mesh
@@ -398,6 +457,7 @@ class Scene:
     point_lights: PointLights = field(default_factory=PointLights)
     sun_lights: SunLights = field(default_factory=SunLights)
     world_radiance: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    environment: Environment | None = None
 
     def __post_init__(self) -> None:
         for name, value, kind in (
@@ -411,6 +471,11 @@ class Scene:
             if not isinstance(value, kind):
                 what = "missing" if value is None else f"a {type(value).__name__}"
                 raise SceneError(f"scene: {name} is {what}, expected a {kind.__name__}")
+        if self.environment is not None and not isinstance(self.environment, Environment):
+            raise SceneError(
+                f"scene: environment is a {type(self.environment).__name__}, expected an "
+                "Environment or None"
+            )
         mat_ids = self.mesh.material_ids
         if mat_ids.size and (mat_ids.min() < 0 or mat_ids.max() >= self.materials.kind.shape[0]):
             raise SceneError("mesh.material_ids: indices outside the material table")

@@ -17,6 +17,7 @@ Workers = Literal["auto", "threads", "processes"]
 PixelFilterKind = Literal["box", "gaussian", "blackman_harris"]
 Heuristic = Literal["power", "balance"]
 LightSampling = Literal["solid_angle", "area"]
+EnvironmentSampling = Literal["importance", "uniform"]
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,8 @@ class RenderSettings:
     light_sampling: how NEE picks a point on an emitting triangle: "solid_angle" samples the
         triangle's solid angle uniformly where it is large (Arvo 1995), which removes the
         1/d^2 noise near big lights; "area" samples its area uniformly, as the seed renderer did.
+    environment_sampling: how NEE samples an environment image: "importance" in proportion to
+        its radiance (environment.py), "uniform" over the sphere (for measurement).
     sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
     pixel_filter / filter_width: the film's pixel filter and its width in pixels (camera.py;
         Cycles defaults to Blackman-Harris 1.5, the kernel to the box of width 1).
@@ -57,6 +60,7 @@ class RenderSettings:
     heuristic: Heuristic = "power"
     mis_power: float = 2.0
     light_sampling: LightSampling = "solid_angle"
+    environment_sampling: EnvironmentSampling = "importance"
     seed: int = 0
     sampler: Pattern = "sobol"
     pixel_filter: PixelFilterKind = "box"
@@ -89,6 +93,11 @@ class RenderSettings:
         if self.light_sampling not in ("solid_angle", "area"):
             raise ValueError(
                 f"light_sampling must be 'solid_angle' or 'area', not {self.light_sampling!r}"
+            )
+        if self.environment_sampling not in ("importance", "uniform"):
+            raise ValueError(
+                "environment_sampling must be 'importance' or 'uniform', "
+                f"not {self.environment_sampling!r}"
             )
         if not (0.0 < self.mis_power <= 16.0):
             raise ValueError("mis_power must be in (0, 16]")

@@ -196,6 +196,8 @@ def scene_to_wire(scene) -> dict:
     """The Scene as nested dicts of arrays and numbers (no kernel classes in the pickle)."""
     wire = {name: dataclasses.asdict(getattr(scene, name)) for name in _PARTS}
     wire["world_radiance"] = scene.world_radiance
+    env = scene.environment
+    wire["environment"] = None if env is None else dataclasses.asdict(env)
     return wire
 
 
@@ -205,7 +207,11 @@ def scene_from_wire(wire: dict):
     parts = {
         name: getattr(scene_module, classes[name].split(".")[-1])(**wire[name]) for name in _PARTS
     }
-    return scene_module.Scene(**parts, world_radiance=wire["world_radiance"])
+    env = wire.get("environment")
+    environment = None if env is None else scene_module.Environment(**env)
+    return scene_module.Scene(
+        **parts, world_radiance=wire["world_radiance"], environment=environment
+    )
 
 
 # With more batches at once than this, "auto" traces them in worker processes: measured on the

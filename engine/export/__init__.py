@@ -21,7 +21,7 @@ from .lights import LightCollector
 from .materials import MaterialTable
 from .mesh import MeshCache, MeshCollector, object_materials
 from .report import ExportWarnings
-from .world import world_radiance
+from .world import export_world
 
 __all__ = ["ExportResult", "NoCameraError", "export_scene"]
 
@@ -103,9 +103,11 @@ def export_scene(
         camera = export_camera(depsgraph, camera_object, resolution, border, engine, warnings)
     mesh = meshes.build()
     area, points, suns = lights.build()
-    world = world_radiance(scene, warnings)
+    world = export_world(scene, warnings, _map_resolution(scene), _stop_check(engine))
     table = materials.build()
-    kernel_scene = Scene(camera, mesh, table, area, points, suns, world)
+    kernel_scene = Scene(
+        camera, mesh, table, area, points, suns, world.radiance, environment=world.environment
+    )
     if _is_unlit(kernel_scene):
         warnings.add("The scene has no lights, no emission and a black world: it renders black")
     stats = {
@@ -179,6 +181,18 @@ def _ray_visible(obj, warnings) -> bool:
     return True
 
 
+def _map_resolution(scene) -> int:
+    """Width of the map a world node graph is rendered to (world.ember.map_resolution)."""
+    settings = getattr(scene.world, "ember", None) if scene.world is not None else None
+    return int(settings.map_resolution) if settings is not None else 1024
+
+
+def _stop_check(engine):
+    """engine.test_break, for long steps of an export (a world map); None without an engine."""
+    test_break = getattr(engine, "test_break", None)
+    return test_break if callable(test_break) else None
+
+
 def _is_unlit(scene: Scene) -> bool:
     return (
         not scene.materials.emission.any()
@@ -186,4 +200,5 @@ def _is_unlit(scene: Scene) -> bool:
         and scene.point_lights.position.shape[0] == 0
         and scene.sun_lights.direction.shape[0] == 0
         and not any(scene.world_radiance)
+        and scene.environment is None
     )

@@ -44,3 +44,20 @@ def ember_engine(bpy_module, scene):
     if not hasattr(bpy_module.types.Scene, "ember"):
         ember.register()
     return scene
+
+
+@pytest.fixture(autouse=True, scope="session")
+def fresh_world_map_cache(tmp_path_factory):
+    """World maps (engine/export/world_bake.py) are cached on disk across renders: the tests
+    use a cache of their own run, so no map rendered by an earlier version of the code is
+    reused."""
+    try:
+        from ember.engine.export import world_bake
+    except ImportError:  # bpy not installed: nothing bakes
+        yield None
+        return
+    folder = tmp_path_factory.mktemp("world-maps")
+    original = world_bake.cache_dir
+    world_bake.cache_dir = lambda: folder
+    yield folder
+    world_bake.cache_dir = original

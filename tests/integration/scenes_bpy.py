@@ -146,6 +146,64 @@ def black_world(scene) -> None:
     set_world(scene, (0.0, 0.0, 0.0), 0.0)
 
 
+def float_image(name: str, rgb: np.ndarray, colorspace: str = "Linear Rec.709"):
+    """A packed float image of (H, W, 3) values (row 0 at the bottom, Blender's order) in
+    `colorspace`, as an HDRI packed into a .blend is."""
+    h, w, _ = rgb.shape
+    img = bpy.data.images.new(name, w, h, float_buffer=True)
+    img.colorspace_settings.name = colorspace
+    rgba = np.concatenate([rgb, np.ones((h, w, 1))], axis=2).astype(np.float32)
+    img.pixels.foreach_set(rgba.ravel())
+    img.update()
+    img.pack()
+    return img
+
+
+def byte_image_file(name: str, rgb: np.ndarray, path) -> bpy.types.Image:
+    """A PNG of (H, W, 3) sRGB-encoded values in [0, 1] (row 0 at the bottom), loaded back as
+    an image of source FILE, as a user's 8-bit texture is."""
+    h, w, _ = rgb.shape
+    img = bpy.data.images.new(name, w, h)
+    rgba = np.concatenate([rgb, np.ones((h, w, 1))], axis=2).astype(np.float32)
+    img.pixels.foreach_set(rgba.ravel())
+    img.update()
+    img.filepath_raw = str(path)
+    img.file_format = "PNG"
+    img.save()
+    bpy.data.images.remove(img)
+    return bpy.data.images.load(str(path))
+
+
+def environment_world(
+    scene, image, strength: float = 1.0, rotation_z: float = 0.0, interpolation: str = "Linear"
+) -> bpy.types.World:
+    """Texture Coordinate > Generated -> Mapping (rotation about Z) -> Environment Texture ->
+    Background: how users rotate an HDRI."""
+    world = set_world(scene, (0.0, 0.0, 0.0), strength)
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    coords = nodes.new("ShaderNodeTexCoord")
+    mapping = nodes.new("ShaderNodeMapping")
+    mapping.inputs["Rotation"].default_value = (0.0, 0.0, rotation_z)
+    env = nodes.new("ShaderNodeTexEnvironment")
+    env.image = image
+    env.interpolation = interpolation
+    links.new(coords.outputs["Generated"], mapping.inputs["Vector"])
+    links.new(mapping.outputs["Vector"], env.inputs["Vector"])
+    links.new(env.outputs["Color"], nodes["Background"].inputs["Color"])
+    return world
+
+
+def sky_world(scene, elevation_degrees: float = 35.0, strength: float = 0.2) -> bpy.types.World:
+    """Blender's default Sky Texture (with its sun disc) feeding the Background."""
+    world = set_world(scene, (0.0, 0.0, 0.0), strength)
+    nodes = world.node_tree.nodes
+    sky = nodes.new("ShaderNodeTexSky")
+    sky.sun_elevation = math.radians(elevation_degrees)
+    sky.sun_rotation = math.radians(60.0)
+    world.node_tree.links.new(sky.outputs["Color"], nodes["Background"].inputs["Color"])
+    return world
+
+
 # ---- scenes ----------------------------------------------------------------------------------
 def cornell_box(scene, light_kind: str = "emissive", resolution=(48, 48)) -> dict:
     """kernel.scenes.cornell_box in Blender, lit by one of:
@@ -234,6 +292,20 @@ def world_only(scene, colour=(0.4, 0.55, 0.8), strength: float = 1.0, resolution
     """open_stage lit only by a uniform world of colour x strength."""
     objs = open_stage(scene, resolution)
     objs["world"] = set_world(scene, colour, strength)
+    return objs
+
+
+def hdri_stage(scene, image, resolution=(48, 48)) -> dict:
+    """open_stage under an HDRI (rotated 0.6 rad about Z by a Mapping node)."""
+    objs = open_stage(scene, resolution)
+    objs["world"] = environment_world(scene, image, strength=1.0, rotation_z=0.6)
+    return objs
+
+
+def sky_stage(scene, resolution=(48, 48)) -> dict:
+    """open_stage under Blender's Sky Texture."""
+    objs = open_stage(scene, resolution)
+    objs["world"] = sky_world(scene)
     return objs
 
 

@@ -65,7 +65,18 @@ SCENES = {
     ),
     "point_and_sun": lambda scene, res: sb.point_and_sun(scene, res),
     "world_only": lambda scene, res: sb.world_only(scene, resolution=res),
+    # A sky with a sun of about a degree, 1e3 brighter than the sky (HDRI lighting).
+    "hdri_with_sun": lambda scene, res: sb.hdri_stage(scene, _hdri(), res),
+    "sky_texture": lambda scene, res: sb.sky_stage(scene, res),
 }
+# The one message a scene may give: what Ember does with it, not an approximation of it.
+EXPECTED_WARNINGS = {"sky_texture": "rendered to a 1024x512 map by Cycles"}
+
+
+def _hdri():
+    from environments import sky_with_sun
+
+    return sb.float_image("hdri", sky_with_sun(width=256, sun_radiance=1000.0))
 
 
 def configure_cycles(scene, samples: int, seed: int, pixel_filter=("BOX", 1.0)) -> None:
@@ -200,7 +211,11 @@ def run_parity(scene, name: str, budget: Budget, tmp_path) -> Parity:
     )
     SCENES[name](scene, budget.resolution)
     result = export_scene(sb.depsgraph())
-    assert result.warnings == [], result.warnings  # these scenes are modelled exactly
+    expected = EXPECTED_WARNINGS.get(name)
+    if expected is None:
+        assert result.warnings == [], result.warnings  # these scenes are modelled exactly
+    else:
+        assert len(result.warnings) == 1 and expected in result.warnings[0], result.warnings
     film = render(
         result.scene,
         RenderSettings(samples=budget.ember_samples, max_bounces=MAX_BOUNCES, seed=1),

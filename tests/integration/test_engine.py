@@ -278,7 +278,12 @@ SETTINGS_DOC = Path(__file__).resolve().parents[2] / "docs" / "settings.md"
 
 def ember_properties():
     """The RNA property of every setting Ember defines."""
-    for group in (properties.EmberSceneSettings, properties.EmberViewLayerSettings):
+    groups = (
+        properties.EmberSceneSettings,
+        properties.EmberViewLayerSettings,
+        properties.EmberWorldSettings,
+    )
+    for group in groups:
         for prop in group.bl_rna.properties:
             if prop.identifier not in ("rna_type", "name"):
                 yield prop
@@ -322,8 +327,13 @@ class RecordingLayout:
 
 def test_ember_panels_draw_existing_properties(ember_engine) -> None:
     drawn: list[str] = []
+    import bpy
+
     context = SimpleNamespace(
-        engine="EMBER", scene=ember_engine, view_layer=ember_engine.view_layers[0]
+        engine="EMBER",
+        scene=ember_engine,
+        view_layer=ember_engine.view_layers[0],
+        world=bpy.data.worlds.new("World"),
     )
     for panel_class in ui.CLASSES:
         assert panel_class.poll(context)
@@ -331,6 +341,7 @@ def test_ember_panels_draw_existing_properties(ember_engine) -> None:
         panel_class.draw(SimpleNamespace(layout=RecordingLayout(drawn)), context)
     names = set(properties.EmberSceneSettings.__annotations__)
     names |= set(properties.EmberViewLayerSettings.__annotations__)
+    names |= set(properties.EmberWorldSettings.__annotations__)
     assert names <= set(drawn), names - set(drawn)  # every setting is reachable in the UI
     assert {"film_transparent", "use_pass_z", "use_pass_normal", "use_pass_noise"} <= set(drawn)
     assert {"threads_mode", "threads"} <= set(drawn)  # Blender's own, in Performance > Threads

@@ -1,0 +1,97 @@
+"""Blender images -> float arrays for the kernel's textures, with their encoding.
+
+`Image.pixels` holds a float image (EXR, HDR) converted to scene-linear values and a byte image
+(PNG, JPEG) as the file's encoded values. Cycles interpolates images in the sRGB colour space
+as sRGB-encoded values and decodes the result (svm_image.h), so those are handed to the kernel
+encoded ("srgb"): a byte image as it is, a float one re-encoded from Blender's linear values
+(kernel/textures.py, exactly invertible). Data colour spaces (Non-Color, the linear ones) are
+used as they are; any other colour space is treated as sRGB and said so.
+
+Images are read with `pixels.foreach_get` (one copy into numpy; `pixels[:]` builds a Python
+list, 100x slower) and kept in a small cache keyed by what determines their pixels, so the
+viewport's re-exports do not read an 8K HDRI again. An image Blender had not loaded before is
+freed from Blender's memory once read.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from ...kernel.textures import compact, linear_to_srgb
+from .report import ExportWarnings
+
+# Colour spaces whose values are used as they are (Blender 4.x / 5.x OCIO config names).
+LINEAR_SPACES = {
+    "Non-Color",
+    "Raw",
+    "Linear",
+    "Linear Rec.709",
+    "Linear CIE-XYZ E",
+    "Linear CIE-XYZ D65",
+    "Linear FilmLight E-Gamut",
+    "Linear Rec.2020",
+    "Linear DCI-P3 D65",
+    "ACEScg",
+    "ACES2065-1",
+}
+SRGB_SPACES = {"sRGB", "sRGB 2.1"}
+CACHE_IMAGES = 4  # decoded images kept for re-exports (an 8K HDRI is 200 MB as float16)
+_cache: OrderedDict = OrderedDict()
+
+
+def image_rgb(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, str] | None:
+    """((H, W, 3) RGB of a Blender image, row 0 at the bottom, compacted (textures.compact),
+    and its encoding, "linear" or "srgb"); None, with a warning naming `user`, when it has no
+    pixels."""
+    key = _cache_key(image)
+    if key is not None and key in _cache:
+        _cache.move_to_end(key)
+        return _cache[key]
+    rgb = _read(image, warnings, user)
+    if rgb is not None and key is not None:
+        _cache[key] = rgb
+        while len(_cache) > CACHE_IMAGES:
+            _cache.popitem(last=False)
+    return rgb
+
+
+def _cache_key(image):
+    """What an image's pixels depend on; None for images edited in memory (never cached)."""
+    if image.is_dirty or image.source not in ("FILE", "GENERATED"):
+        return None
+    packed = image.packed_file
+    return (
+        image.name_full,
+        image.filepath_raw,
+        tuple(image.size),
+        image.colorspace_settings.name,
+        image.source,
+        None if packed is None else packed.size,
+    )
+
+
+def _read(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, str] | None:
+    was_loaded = image.has_data
+    width, height = image.size
+    channels = image.channels
+    if width <= 0 or height <= 0 or channels <= 0:
+        warnings.add(f"Image '{image.name}' has no pixels (missing file?): rendered magenta", user)
+        return None
+    flat = np.empty(width * height * channels, np.float32)
+    image.pixels.foreach_get(flat)
+    if not was_loaded:
+        image.buffers_free()
+    pixels = flat.reshape(height, width, channels)
+    if channels >= 3:
+        rgb = pixels[..., :3]
+    else:
+        rgb = np.repeat(pixels[..., :1], 3, axis=2)
+    rgb = np.where(np.isfinite(rgb), np.maximum(rgb, 0.0), 0.0)
+    space = image.colorspace_settings.name
+    if space in LINEAR_SPACES:
+        return compact(rgb), "linear"
+    if space not in SRGB_SPACES:
+        warnings.add(f"Image '{image.name}': colour space '{space}' is read as sRGB", user)
+    return compact(rgb if not image.is_float else linear_to_srgb(rgb)), "srgb"

@@ -1,0 +1,190 @@
+"""Image texture lookups, as Cycles filters images (intern/cycles/kernel/device/cpu/image.h).
+
+An image is an (H, W, C) array, row 0 at the bottom (Blender's pixel order: v = 0 is the bottom
+edge), texel (i, j) centred at u = (j + 0.5) / W, v = (i + 0.5) / H. Values are scene-linear
+(the engine converts colour spaces when it exports) and stored as float32, or float16 for large
+images (`compact`); lookups return float32.
+
+Images in the sRGB encoding (8-bit colour textures, mostly) are interpolated as encoded and
+decoded after the lookup, as Cycles does (svm_image.h, NODE_IMAGE_COMPRESS_AS_SRGB): between a
+dark and a bright texel the result is darker than interpolating decoded values.
+
+Interpolation: "closest" (the texel under the point), "linear" (bilinear between the four
+nearest texel centres) or "cubic" (the uniform cubic B-spline over 4 x 4 texels, Cycles' Cubic:
+smooth, never negative, slightly blurring). Extension: "repeat" (periodic), "extend" (edge texels
+continue), "clip" (black and transparent outside [0, 1)), "mirror" (reflected repeats).
+
+`cell_weights` gives, for importance sampling, the integral of the reconstructed image over each
+texel cell: the interpolation kernel convolved with the cell's box. Sampled at the integer
+offsets that is [1] (closest), the quadratic B-spline [1, 6, 1] / 8 (linear) and the quartic
+B-spline [1, 76, 230, 76, 1] / 384 (cubic), per axis (the B-spline of degree n convolved with a
+box is the one of degree n + 1; de Boor, "A Practical Guide to Splines", ch. IX). A cell's
+weight is positive wherever the lookup can be, so a distribution built from it covers every
+direction that carries light.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+INTERPOLATIONS = ("closest", "linear", "cubic")
+EXTENSIONS = ("repeat", "extend", "clip", "mirror")
+HALF_MAX = 65504.0  # largest finite float16
+HALF_ABOVE_TEXELS = 1 << 22  # images larger than 2048 x 2048 are stored as float16
+STRIP_ROWS = 256  # rows cell_weights filters at once
+_CELL_KERNELS = {
+    "closest": np.array([1.0]),
+    "linear": np.array([1.0, 6.0, 1.0]) / 8.0,
+    "cubic": np.array([1.0, 76.0, 230.0, 76.0, 1.0]) / 384.0,
+}
+
+
+def srgb_to_linear(x: np.ndarray) -> np.ndarray:
+    """The sRGB electro-optical transfer function (IEC 61966-2-1), extended past 1 by its
+    power law as OpenColorIO's sRGB transform is; float32."""
+    x = np.asarray(x, np.float32)
+    return np.where(
+        x <= np.float32(0.04045),
+        x * np.float32(1 / 12.92),
+        ((np.maximum(x, 0) + np.float32(0.055)) * np.float32(1 / 1.055)) ** np.float32(2.4),
+    ).astype(np.float32)
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    """The inverse of srgb_to_linear; float32."""
+    x = np.asarray(x, np.float32)
+    return np.where(
+        x <= np.float32(0.0031308),
+        x * np.float32(12.92),
+        np.float32(1.055) * np.maximum(x, 0) ** np.float32(1 / 2.4) - np.float32(0.055),
+    ).astype(np.float32)
+
+
+def compact(image: np.ndarray) -> np.ndarray:
+    """The image as stored for lookups, contiguous, shape unchanged: float32 up to
+    HALF_ABOVE_TEXELS texels (at most 48 MB of RGB), float16 above when every value fits
+    (relative error <= 2^-12, half a 10-bit mantissa's step: invisible, and half the memory of
+    an 8K HDRI), else float32."""
+    image = np.asarray(image)
+    if image.dtype == np.float16:
+        return np.ascontiguousarray(image)
+    texels = image.shape[0] * image.shape[1] if image.ndim >= 2 else image.size
+    peak = float(np.abs(image).max()) if image.size else 0.0
+    dtype = np.float16 if texels > HALF_ABOVE_TEXELS and peak <= HALF_MAX else np.float32
+    return np.ascontiguousarray(image, dtype=dtype)
+
+
+def lookup(
+    image: np.ndarray, u: np.ndarray, v: np.ndarray, interpolation: str, extension: str
+) -> np.ndarray:
+    """(C, N) float32 values of the (H, W, C) image at (N,) texture coordinates u, v."""
+    h, w, c = image.shape
+    texels = image.reshape(h * w, c)
+    x = np.asarray(u, np.float64) * w
+    y = np.asarray(v, np.float64) * h
+    if interpolation == "closest":
+        ix, iy = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+        return _fetch(texels, w, h, ix, iy, extension).T
+    x, y = x - 0.5, y - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0).astype(np.float32), (y - y0).astype(np.float32)
+    x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+    if interpolation == "linear":
+        offsets, wx, wy = (0, 1), _linear_weights(fx), _linear_weights(fy)
+    else:
+        offsets, wx, wy = (-1, 0, 1, 2), _bspline_weights(fx), _bspline_weights(fy)
+    out = np.zeros((x0.size, c), np.float32)
+    for a, dy in enumerate(offsets):
+        row = np.zeros((x0.size, c), np.float32)
+        for b, dx in enumerate(offsets):
+            row += wx[b][:, None] * _fetch(texels, w, h, x0 + dx, y0 + dy, extension)
+        out += wy[a][:, None] * row
+    return out.T
+
+
+def _linear_weights(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return 1 - t, t
+
+
+def _bspline_weights(t: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Uniform cubic B-spline weights of the 4 texels around a point t in [0, 1) past the
+    second one (Cycles' cubic interpolation, the same spline)."""
+    t2 = t * t
+    t3 = t2 * t
+    w3 = t3 / 6
+    w0 = (1 - t) ** 3 / 6
+    w1 = (3 * t3 - 6 * t2 + 4) / 6
+    return w0, w1, 1 - w0 - w1 - w3, w3
+
+
+def _fetch(texels, w: int, h: int, ix, iy, extension: str) -> np.ndarray:
+    """(N, C) float32 texels at integer coordinates, wrapped by the extension rule."""
+    if extension == "clip":
+        inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+        vals = texels[np.clip(iy, 0, h - 1) * w + np.clip(ix, 0, w - 1)].astype(np.float32)
+        vals[~inside] = 0
+        return vals
+    ix, iy = _wrap(ix, w, extension), _wrap(iy, h, extension)
+    return texels[iy * w + ix].astype(np.float32)
+
+
+def _wrap(i: np.ndarray, n: int, extension: str) -> np.ndarray:
+    if extension == "repeat":
+        return np.mod(i, n)
+    if extension == "mirror":
+        period = np.mod(i, 2 * n)
+        return np.where(period < n, period, 2 * n - 1 - period)
+    return np.clip(i, 0, n - 1)  # extend
+
+
+def cell_weights(
+    image: np.ndarray,
+    interpolation: str,
+    extension: str,
+    factor: int = 1,
+    channel_weights: np.ndarray | None = None,
+    decode=None,
+) -> np.ndarray:
+    """(H / factor, W / factor) float64 integrals of the reconstructed weighted channel sum
+    (`channel_weights`, default all 1) of the (H, W, C) image over cells of factor x factor
+    texels, in texel areas (module docstring). `decode` maps stored values to the values the
+    weights are of (srgb_to_linear for sRGB-encoded images).
+    Exact for any factor dividing H and W: filtering and summing along one axis commute with
+    the other axis's. Rows are filtered in strips, so an 8K image needs no full-size float64
+    copy."""
+    h, w, c = image.shape
+    if h % factor or w % factor:
+        raise ValueError(f"cell_weights: factor {factor} does not divide {h} x {w}")
+    kernel = _CELL_KERNELS[interpolation]
+    weights = np.ones(c) if channel_weights is None else np.asarray(channel_weights, np.float64)
+    rows = np.empty((h, w // factor), np.float64)
+    for r0 in range(0, h, STRIP_ROWS):
+        strip = image[r0 : r0 + STRIP_ROWS]
+        strip = (strip if decode is None else decode(strip)).astype(np.float64) @ weights
+        filtered = _convolve_axis(strip, kernel, 1, extension)
+        rows[r0 : r0 + STRIP_ROWS] = _block_sum(filtered, factor, 1)
+    return _block_sum(_convolve_axis(rows, kernel, 0, extension), factor, 0)
+
+
+def _block_sum(a: np.ndarray, factor: int, axis: int) -> np.ndarray:
+    if factor == 1:
+        return a
+    shape = list(a.shape)
+    shape[axis : axis + 1] = [shape[axis] // factor, factor]
+    return a.reshape(shape).sum(axis=axis + 1)
+
+
+def _convolve_axis(a: np.ndarray, kernel: np.ndarray, axis: int, extension: str) -> np.ndarray:
+    reach = kernel.size // 2
+    if reach == 0:
+        return a * kernel[0]
+    n = a.shape[axis]
+    index = np.arange(-reach, n + reach)
+    padded = np.take(a, _wrap(index, n, "extend" if extension == "clip" else extension), axis)
+    if extension == "clip":  # black outside the image
+        outside = (index < 0) | (index >= n)
+        padded[(slice(None),) * axis + (outside,)] = 0.0
+    out = np.zeros_like(a)
+    for k, weight in enumerate(kernel):
+        out += weight * np.take(padded, np.arange(k, k + n), axis=axis)
+    return out
