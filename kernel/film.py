@@ -136,6 +136,29 @@ class Film:
         names += ("normal_sum", "cost_sum")
         return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
+    def window(self, lo: int, hi: int) -> dict[str, np.ndarray]:
+        """The accumulators of film pixels [lo, hi), by name, as views: what a worker that
+        traced only those pixels sends back. A film keeping the second moment of some rows only
+        has no per-pixel window of it: then only the whole film (0, P) is a window."""
+        if (lo, hi) == (0, self.count.size):
+            return self.accumulators()
+        if self.moment_row_step > 1:
+            raise ValueError("a film keeping some rows' second moment has no pixel window")
+        return {k: v[lo:hi] for k, v in self.accumulators().items()}
+
+    def add(self, parts: dict[str, np.ndarray], lo: int = 0) -> None:
+        """Add another film's `window(lo, hi)` (same size and layout), all or nothing. Every
+        accumulator is a sum over samples, so films of disjoint samples add up to the film
+        of all of them (float64 sums up to the order of additions)."""
+        mine = self.accumulators()
+        if parts.keys() != mine.keys():
+            raise ValueError(f"films differ in layout: {sorted(parts)} vs {sorted(mine)}")
+        increments = []
+        for name, part in parts.items():
+            where = slice(lo, lo + len(part)) if len(part) != len(mine[name]) else slice(None)
+            increments.append((mine[name], where, part))
+        _add_all_or_nothing(increments)
+
     @property
     def has_all_moments(self) -> bool:
         return self.moment_row_step == 1

@@ -31,6 +31,7 @@ from .film import Film, FilmLayout
 from .prepare import PreparedScene
 from .scene import Scene
 from .settings import RenderSettings
+from .work import Batch, PixelRanges, SampleRange, Work
 from .workers import batch_executor
 
 BARRIER = None  # work-stream marker: wait until every batch so far is splatted
@@ -62,10 +63,9 @@ class Renderer:
         prepared: PreparedScene | None = None,
         layout: FilmLayout = KERNEL_LAYOUT,
     ) -> None:
-        t0 = time.perf_counter()
         self.scene = scene
         self.settings = settings
-        self.prepared = PreparedScene(scene, settings) if prepared is None else prepared
+        self._prepared = prepared
         rows, cols = scene.camera.film_shape
         self.adaptive = settings.noise_target > 0
         self.film = Film(rows, cols, film_layout(layout, settings))
@@ -75,7 +75,17 @@ class Renderer:
         self.pilot = min(settings.adaptive_min_samples, settings.samples)
         self.pilot_half = Film(rows, cols, PILOT_HALF_LAYOUT) if self.adaptive else None
         self._stop_requested: Callable[[], bool] = lambda: False  # set by passes()
-        self.film.stats["prepare_seconds"] = time.perf_counter() - t0
+        self.film.stats["prepare_seconds"] = 0.0
+
+    @property
+    def prepared(self) -> PreparedScene:
+        """The scene prepared to trace, built on first use: a cluster's client makes the
+        decisions of a Renderer but traces nothing, so it never builds BVHs."""
+        if self._prepared is None:
+            t0 = time.perf_counter()
+            self._prepared = PreparedScene(self.scene, self.settings)
+            self.film.stats["prepare_seconds"] = time.perf_counter() - t0
+        return self._prepared
 
     # ---- work generation ---------------------------------------------------------------------
     def _batch(self, total: int) -> int:
@@ -87,16 +97,26 @@ class Renderer:
         batches = -(-batches // st.threads) * st.threads
         return max(1, -(-total // batches))
 
-    def _uniform_work(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-        n_pix = self.film.count.size
-        total = n_pix * self.settings.samples
-        step = self._batch(total)
-        for start in range(0, total, step):
-            flat = np.arange(start, min(start + step, total), dtype=np.int64)
-            yield flat % n_pix, flat // n_pix
+    def _uniform_work(self) -> Iterator[Batch]:
+        work = SampleRange(self.film.count.size, 0, self.settings.samples)
+        return work.batches(self._batch(work.total))
 
-    def _adaptive_work(self):
+    def _adaptive_work(self) -> Iterator[Batch | None]:
+        for work in self.adaptive_rounds():
+            yield from work.batches(self._batch(work.total))
+            yield BARRIER
+
+    def adaptive_rounds(
+        self, should_stop: Callable[[], bool] | None = None
+    ) -> Iterator[PixelRanges]:
+        """The adaptive rounds' work: the pilot, then each round's samples. The caller traces a
+        round's work into `film` (and the pilot's odd samples into `pilot_half`) before asking
+        for the next: each decision reads what the rounds so far put in the film. Worker
+        processes of a cluster can trace a round (kernel/distributed.py): the decisions stay
+        here, on the merged film. should_stop (default: passes()'s) is polled by the decision
+        between bands of rows, so a cancel never waits for a whole 1080p decision."""
         st, film = self.settings, self.film
+        stop = should_stop if should_stop is not None else (lambda: self._stop_requested())
         n_pix = film.count.size
         done = np.zeros(n_pix, np.int64)
         add = np.full(n_pix, self.pilot, np.int64)
@@ -104,11 +124,10 @@ class Renderer:
         allocation = None
         while add.any():
             pixels = np.flatnonzero(add)
-            total = int(add.sum())
-            yield from _expand(pixels, done[pixels], add[pixels], self._batch(total))
-            yield BARRIER
+            yield PixelRanges(pixels, done[pixels], add[pixels])
             done += add
             rounds += 1
+            film.stats["adaptive_rounds"] = rounds
             rel_var = film.relative_variance_per_sample()
             # As Film.relative_rmse_estimate: unknown (inf) while a pixel has fewer than 2.
             n = film.count
@@ -125,31 +144,38 @@ class Renderer:
                         cost,
                         film.height,
                         film.width,
-                        self._stop_requested,
+                        stop,
                     )
                 except DecisionCancelled:
                     break
                 film.stats["adaptive_shrinkage"] = allocation.shrinkage
                 film.stats["adaptive_predicted_gain"] = allocation.predicted_gain
-            if self._stop_requested():
+            if stop():
                 break  # a cancel while the round's estimate was computed
             add = samples_to_add(
                 allocation.shape, done, rel_var, st.noise_target, st.samples, GROWTH
             )
-        film.stats["adaptive_rounds"] = rounds
 
     # ---- the loop ------------------------------------------------------------------------------
-    def passes(self, should_stop: Callable[[], bool] | None = None) -> Iterator[Film]:
-        """Trace batch after batch, yielding the film after each one is splatted."""
+    def passes(
+        self, should_stop: Callable[[], bool] | None = None, work: Work | None = None
+    ) -> Iterator[Film]:
+        """Trace batch after batch, yielding the film after each one is splatted.
+
+        work: trace these samples only (kernel/work.py), with no stopping rule but the time
+        limit and should_stop; by default the settings' samples, or adaptive rounds."""
         st = self.settings
         t0 = time.perf_counter()
         if self.prepared.nothing_to_trace:
-            self._count_untraced_samples()
+            self._count_untraced_samples(work)
             self.prepared.close()
             return
-        work = self._adaptive_work() if self.adaptive else self._uniform_work()
+        if work is not None:
+            batches = work.batches(self._batch(work.total))
+        else:
+            batches = self._adaptive_work() if self.adaptive else self._uniform_work()
         pool = self._pool = batch_executor(self.prepared, st, self.track_cost)
-        feed = _Feeder(work, pool, t0 + st.time_limit if st.time_limit else None)
+        feed = _Feeder(batches, pool, t0 + st.time_limit if st.time_limit else None)
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())
@@ -181,19 +207,23 @@ class Renderer:
         self.film.stats["rel_rmse_estimate"] = self.film.relative_rmse_estimate()
         self.prepared.close()
 
-    def _count_untraced_samples(self) -> None:
+    def _count_untraced_samples(self, work: Work | None) -> None:
         """A scene in which no camera ray meets anything: every sample is exactly 0, with alpha
         0 and no depth, so the film traced would be the empty film with its counts. Count them
         without tracing (with a noise target the pilot already meets it: zero variance)."""
         film, st = self.film, self.settings
-        per_pixel = self.pilot if self.adaptive else st.samples
-        film.count[:] = per_pixel
+        n_pix = film.count.size
+        if work is None:
+            per_pixel = self.pilot if self.adaptive else st.samples
+            work = SampleRange(n_pix, 0, per_pixel)
+        counts = work.counts(n_pix)
+        film.count += counts.astype(film.count.dtype)
         s = film.stats
         s["nothing_to_trace"] = True
-        s["samples"] = per_pixel * film.count.size
-        s["samples_per_pixel"] = float(per_pixel)
+        s["samples"] = int(counts.sum())
+        s["samples_per_pixel"] = s["samples"] / max(n_pix, 1)
         s["rel_rmse_estimate"] = 0.0
-        if self.adaptive:
+        if self.adaptive and work is None:
             s["noise_target_met"], s["adaptive_rounds"] = True, 1
 
     def wait_idle(self) -> None:
@@ -216,18 +246,27 @@ class Renderer:
                 )
 
     def _update_stats(self, res, seconds: float) -> None:
-        s = self.film.stats
-        s["samples"] += res.pixel.size
-        s["passes"] += 1
-        s["rejected_samples"] += res.rejected
-        for k, v in res.rays.items():
-            s["rays"][k] = s["rays"].get(k, 0) + v
-        s["seconds"] = seconds
-        total_rays = sum(s["rays"].values())
-        s["rays_total"] = total_rays
-        s["samples_per_pixel"] = s["samples"] / self.film.count.size
-        s["samples_per_second"] = s["samples"] / max(seconds, 1e-9)
-        s["rays_per_second"] = total_rays / max(seconds, 1e-9)
+        add_counters(self.film.stats, res.pixel.size, res.rejected, res.rays)
+        update_rates(self.film.stats, self.film.count.size, seconds)
+
+
+def add_counters(stats: dict, samples: int, rejected: int, rays: dict, passes: int = 1) -> None:
+    """Add what a batch (or a worker's task) traced to a film's stats counters."""
+    stats["samples"] += samples
+    stats["passes"] += passes
+    stats["rejected_samples"] += rejected
+    for k, v in rays.items():
+        stats["rays"][k] = stats["rays"].get(k, 0) + v
+
+
+def update_rates(stats: dict, pixels: int, seconds: float) -> None:
+    """The figures derived from the counters, after `seconds` of tracing a film of `pixels`."""
+    stats["seconds"] = seconds
+    total_rays = sum(stats["rays"].values())
+    stats["rays_total"] = total_rays
+    stats["samples_per_pixel"] = stats["samples"] / pixels
+    stats["samples_per_second"] = stats["samples"] / max(seconds, 1e-9)
+    stats["rays_per_second"] = total_rays / max(seconds, 1e-9)
 
 
 class _Feeder:
@@ -284,17 +323,6 @@ def _wait(future, stop_requested: Callable[[], bool]):
         except FutureTimeout:
             if stop_requested():
                 return None
-
-
-def _expand(pixels: np.ndarray, start: np.ndarray, count: np.ndarray, batch: int):
-    """(pixel, sample) pairs for count[i] samples of pixels[i] from index start[i], in batches."""
-    end = np.cumsum(count)
-    total = int(end[-1]) if end.size else 0
-    for b0 in range(0, total, batch):
-        flat = np.arange(b0, min(b0 + batch, total), dtype=np.int64)
-        owner = np.searchsorted(end, flat, side="right")
-        first_of_owner = end[owner] - count[owner]
-        yield pixels[owner], start[owner] + (flat - first_of_owner)
 
 
 def render(

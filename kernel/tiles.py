@@ -136,12 +136,21 @@ class TiledRender:
 
     def __post_init__(self) -> None:
         t0 = time.perf_counter()
-        self.prepared = PreparedScene(self.scene, self.settings)
+        self._prepare()
         self.crops = tile_crops(self.scene.camera, self.tile_size)
         self.pixels = sum(w * h for _, _, w, h in self.crops)
         self.current: Tile | None = None
         self.started = 0.0  # perf_counter() when tiles() began: the time limit counts from it
         self.prepare_seconds = time.perf_counter() - t0
+
+    def _prepare(self) -> None:
+        """What every tile shares: the prepared scene, whose BVHs serve every tile."""
+        self.prepared = PreparedScene(self.scene, self.settings)
+
+    def _renderer(self, camera: Camera, settings: RenderSettings) -> Renderer:
+        """A tile's renderer: the shared prepared scene seen through the tile's camera."""
+        view = self.prepared.with_camera(camera)
+        return Renderer(view.scene, settings, prepared=view, layout=self.layout)
 
     @property
     def tile_count(self) -> int:
@@ -168,12 +177,10 @@ class TiledRender:
 
     def _tile(self, index: int, crop: Crop, deadline: float | None) -> Tile:
         camera = replace(self.scene.camera, crop=crop)
-        view = self.prepared.with_camera(camera)
         settings = self.settings
         if deadline is not None:  # the kernel stops submitting batches at it too
             settings = replace(settings, time_limit=max(deadline - time.perf_counter(), 1e-9))
-        renderer = Renderer(view.scene, settings, prepared=view, layout=self.layout)
-        return Tile(index, crop, renderer, deadline)
+        return Tile(index, crop, self._renderer(camera, settings), deadline)
 
     def tile_summaries(self) -> list[TileSummary]:
         """The finished tiles' summaries and the current tile's as it stands."""
