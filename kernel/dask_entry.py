@@ -1,8 +1,8 @@
 """The one function a Dask worker runs for Ember: load the client's kernel, call into it.
 
-This module uses the standard library only and is pickled by value (cloudpickle's
-`register_pickle_by_value`, distributed.py), so a worker needs none of Ember's packages: inside
-Blender the kernel is `bl_ext.<repo>.ember.kernel`, a name no worker can import. The kernel
+This module uses the standard library only and is sent by value (distributed.py's
+`detached_entry`), so a worker needs none of Ember's packages: inside Blender the kernel is
+`bl_ext.<repo>.ember.kernel`, a name no worker can import. The kernel
 itself travels as data (its sources, keyed by their hash) and is imported on the worker from a
 folder under a private name, as workers.py's worker processes import it; the hash in the name
 keeps two clients with different kernels on one cluster apart.

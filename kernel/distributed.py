@@ -12,15 +12,15 @@ out whole (`submit_frame`): one task renders a frame start to end on one worker,
 batches of a one-process render, so its film is that render's bit for bit.
 
 Transport. Nothing is pickled by an Ember class or function name: inside Blender the kernel is
-`bl_ext.<repo>.ember.kernel`, which no worker can import. Tasks call `dask_entry.run`, pickled by
-value (stdlib only); its arguments are plain data: the kernel's own sources (scattered to every
-worker once per connection and imported there under a private name keyed by their hash, so
-every worker runs the client's kernel, whatever is installed on it), the scene as scene_to_wire's
-arrays (scattered to every worker once per render; each worker prepares it once, cached by the
-scatter's content key), and per task small dicts of settings, film layout, camera and ranges.
-Results are dicts of numpy arrays: the film's accumulators of the pixels a task touched.
-Rejected: `Client.upload_file` (a zip on sys.path under a fixed name: two kernels on one cluster
-would clash) and a WorkerPlugin (its class pickles by name).
+`bl_ext.<repo>.ember.kernel`, which no worker can import. Tasks call `dask_entry.run`, sent by
+value (stdlib only; `detached_entry` says how). Its arguments are plain data: the kernel's own
+sources, scattered to every worker once per connection and imported there under a private name
+keyed by their hash (so every worker runs the client's kernel, whatever is installed on it);
+the scene as scene_to_wire's arrays, scattered to every worker once per render and prepared
+once per worker (cached by the scatter's content key); per task, small dicts of settings, film
+layout, camera and ranges. Results are dicts of numpy arrays: the film's accumulators of the
+pixels a task touched. Rejected: `Client.upload_file` (a zip put on sys.path under a fixed
+name: two kernels on one cluster would clash) and a WorkerPlugin (its class pickles by name).
 
 Faults. Tasks are pure functions of their arguments: when a worker dies, the scheduler reruns its
 tasks elsewhere, and the client takes one result per task key, so nothing is lost or counted
@@ -128,6 +128,23 @@ def kernel_bundle() -> dict:
     return {"key": digest.hexdigest()[:16], "files": files}
 
 
+# A module name no process can import (kept out of sys.modules).
+ENTRY_MODULE = "_ember_dask_entry"
+
+
+def detached_entry() -> Callable:
+    """dask_entry.run, from its module's source executed afresh under ENTRY_MODULE. Pickle
+    sends a function by reference (module and name) whenever the module is importable here,
+    and distributed pickles task graphs with pickle first: dask_entry itself would go as
+    `bl_ext.<repo>.ember.kernel.dask_entry.run` inside Blender and fail on every worker. Under
+    a name nothing can import, pickle refuses it and distributed falls back to cloudpickle,
+    which sends the functions' code by value."""
+    path = Path(dask_entry.__file__)
+    namespace = {"__name__": ENTRY_MODULE}
+    exec(compile(path.read_text(), str(path), "exec"), namespace)
+    return namespace["run"]
+
+
 def wire_bytes(wire) -> int:
     """Bytes of the arrays in a nested dict of arrays and numbers (what a scatter sends)."""
     if isinstance(wire, dict):
@@ -150,11 +167,8 @@ class Cluster:
     """A Dask client (and the LocalCluster it started, if any) with this kernel on its workers."""
 
     def __init__(self, client, local_cluster=None) -> None:
-        import cloudpickle
-
         self.client, self.local_cluster = client, local_cluster
-        # dask_entry's functions travel by value: no worker can import it by name.
-        cloudpickle.register_pickle_by_value(dask_entry)
+        self.entry = detached_entry()
         # A list, so the bundle is one piece of data (a dict would be scattered value by value).
         self.kernel = client.scatter([kernel_bundle()], broadcast=True)[0]
 
@@ -196,7 +210,7 @@ class Cluster:
 
     def submit(self, entry: str, *args, key: str):
         """A task calling distributed.<entry>(*args) on a worker, under `key`."""
-        return self.client.submit(dask_entry.run, self.kernel, entry, *args, key=key, pure=False)
+        return self.client.submit(self.entry, self.kernel, entry, *args, key=key, pure=False)
 
     def cancel(self, futures: list, event: str | None) -> None:
         """Cancel tasks not done, and tell the running ones to stop (`event`)."""
