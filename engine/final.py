@@ -20,11 +20,14 @@ import math
 import time
 import traceback
 from contextlib import contextmanager
+from dataclasses import replace
 
 from ..kernel import Film, RenderSettings, SceneError, TiledRender
+from ..kernel.distributed import ClusterError, ClusterTiledRender, task_result
+from ..kernel.distributed import frame_films as cluster_frame_films
 from ..kernel.film import noise_row_step
-from ..kernel.tiles import Crop, Tile, image_stats
-from . import memory
+from ..kernel.tiles import Crop, Tile, TileSummary, image_stats
+from . import distributed, memory
 from .export import export_scene
 from .export.camera import border_crop
 from .properties import preview_settings, render_settings
@@ -138,7 +141,7 @@ def render(engine, depsgraph) -> None:
         # During export: nothing traced, nothing to keep; the result stays black.
         wall = time.perf_counter() - t0
         Status(engine, settings_for(engine, scene), w, h).finish(None, True, wall)
-    except (SceneError, memory.NotEnoughMemory) as exc:
+    except (SceneError, memory.NotEnoughMemory, ClusterError) as exc:
         engine.report({"ERROR"}, f"Ember: {exc}")
     except Exception as exc:  # noqa: BLE001 - Blender would print and swallow it
         traceback.print_exc()
@@ -155,6 +158,14 @@ def _render_into(engine, depsgraph, results: ResultTiles, border, t0: float) -> 
     if cancel_requested(engine):
         # Cancelled during an earlier view layer: this one stays black.
         status.finish(None, True, time.perf_counter() - t0)
+        return
+    frame_key = (scene.name, depsgraph.view_layer.name, scene.frame_current)
+    pending = distributed.frames.take(frame_key)
+    if pending is not None:  # rendered whole on the cluster: write its tiles
+        results.origin = pending.origin
+        transparent = scene.render.film_transparent
+        figures, cancelled = _write_frame(engine, pending, results, transparent)
+        status.finish(figures, cancelled, time.perf_counter() - t0)
         return
     exported = export_scene(
         depsgraph,
@@ -177,12 +188,39 @@ def _render_into(engine, depsgraph, results: ResultTiles, border, t0: float) -> 
     results.origin = camera.crop[:2] if camera.crop is not None else (0, 0)
     transparent = scene.render.film_transparent
     layer = depsgraph.view_layer
-    tiled = TiledRender(
-        exported.scene, settings, scene.ember.tile_size, film_layout(layer, transparent)
-    )
+    layout, tile_size = film_layout(layer, transparent), scene.ember.tile_size
+    address = scene.ember.scheduler.strip() if not engine.is_preview else ""
+    cluster = distributed.cluster_for(address) if address else None
+    if cluster is not None and distributed.frames.submitting:
+        args = (cluster, exported.scene, settings, layout, tile_size, results.origin)
+        distributed.frames.submit(frame_key, *args)
+        return  # the black result is merged; Blender's render of this frame writes it
+    if cluster is not None:
+        tiled = ClusterTiledRender(exported.scene, settings, tile_size, layout, cluster=cluster)
+    else:
+        tiled = TiledRender(exported.scene, settings, tile_size, layout)
     memory.check(tiled, settings, pass_channels(layer), (results.width, results.height))
     cancelled = _trace_tiles(engine, tiled, results, status, transparent)
     status.finish(tiled.stats(), cancelled, time.perf_counter() - t0)
+
+
+def _write_frame(engine, pending, results: ResultTiles, transparent: bool) -> tuple[dict, bool]:
+    """Wait for a frame rendered whole on the cluster (Esc or Ctrl-C cancels its task), then
+    write its tiles; (the image's figures, cancelled)."""
+    try:
+        result = task_result(pending.future, lambda: cancel_requested(engine))
+    except KeyboardInterrupt:
+        result = None
+    if result is None:
+        pending.future.cancel()
+        return image_stats([], results.width * results.height, 0), True
+    summaries = []
+    for crop, film in cluster_frame_films(result):
+        tile_scene = replace(pending.scene, camera=replace(pending.scene.camera, crop=crop))
+        with results.tile(crop) as tile_result:
+            ResultWriter(engine, tile_result, tile_scene, transparent).write(film)
+        summaries.append(TileSummary.of_film(film))
+    return image_stats(summaries, results.width * results.height, len(summaries)), False
 
 
 def _trace_tiles(engine, tiled: TiledRender, results: ResultTiles, status, transparent) -> bool:

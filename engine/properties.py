@@ -12,7 +12,14 @@ from __future__ import annotations
 from dataclasses import replace
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 from ..kernel import RenderSettings
 
@@ -227,6 +234,14 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         default=2048,
         min=8,
         max=8192,
+    )
+    scheduler: StringProperty(
+        name="Scheduler",
+        description=(
+            "Render on a Dask cluster: tcp://HOST:PORT of its scheduler, or local:N for N "
+            "worker processes here (empty = this process)"
+        ),
+        default="",
     )
 
 

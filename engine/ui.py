@@ -169,6 +169,18 @@ class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
         layout.prop(context.scene.ember, "tile_size")  # where Cycles shows its Tile Size
 
 
+class EMBER_RENDER_PT_performance_distributed(EmberPanel, bpy.types.Panel):
+    """Final renders on a Dask cluster (engine/distributed.py)."""
+
+    bl_label = "Distributed"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        layout.prop(context.scene.ember, "scheduler")
+
+
 class EMBER_RENDER_PT_performance_viewport(EmberPanel, bpy.types.Panel):
     bl_label = "Viewport"
     bl_parent_id = "EMBER_RENDER_PT_performance"
@@ -201,6 +213,7 @@ CLASSES = (
     EMBER_RENDER_PT_performance,
     EMBER_RENDER_PT_performance_threads,
     EMBER_RENDER_PT_performance_memory,
+    EMBER_RENDER_PT_performance_distributed,
     EMBER_RENDER_PT_performance_viewport,
     EMBER_VIEW_LAYER_PT_passes,
 )

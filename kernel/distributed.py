@@ -222,6 +222,9 @@ class Cluster:
             self.client.cancel(futures)
 
     def close(self) -> None:
+        # Release the scattered kernel first: a cluster closing with scattered data logs it
+        # as lost.
+        self.kernel.release()
         self.client.close()
         if self.local_cluster is not None:
             self.local_cluster.close()
@@ -338,7 +341,7 @@ class _TaskRun:
         todo = iter(works)
         self._submit(todo)
         while self.pending:
-            result = self._wait(self.pending[0])
+            result = task_result(self.pending[0], self.stopped)
             if result is None:
                 self.ended_early = True
                 return
@@ -356,18 +359,6 @@ class _TaskRun:
             self.count += 1
             args = (*self.renderer.task_args, work_to_wire(work), self.renderer.cancel_event)
             self.pending.append(self.cluster.submit("trace_task", *args, key=key))
-
-    def _wait(self, future) -> dict | None:
-        """The task's result, or None as soon as stopped() (polled every 50 ms)."""
-        while True:
-            try:
-                return future.result(timeout=RESULT_POLL_SECONDS)
-            except TimeoutError:
-                if self.stopped():
-                    return None
-            except Exception as exc:
-                message = f"a task failed on the cluster: {type(exc).__name__}: {exc}"
-                raise ClusterError(message) from exc
 
     def _merge(self, key: str, result: dict) -> None:
         """Add a task's film once: a key merged before is never merged again."""
@@ -390,6 +381,20 @@ class _TaskRun:
         if self.pending:
             self.cluster.cancel(list(self.pending), self.renderer.cancel_event)
             self.pending.clear()
+
+
+def task_result(future, stopped: Callable[[], bool]):
+    """The task's result, or None as soon as stopped() (polled every RESULT_POLL_SECONDS);
+    ClusterError if the task failed (its exception, or its workers dying too often)."""
+    while True:
+        try:
+            return future.result(timeout=RESULT_POLL_SECONDS)
+        except TimeoutError:
+            if stopped():
+                return None
+        except Exception as exc:
+            message = f"a task failed on the cluster: {type(exc).__name__}: {exc}"
+            raise ClusterError(message) from exc
 
 
 def work_to_wire(work: Work) -> dict:
@@ -432,16 +437,18 @@ def submit_frame(
     """A task rendering the whole frame on one worker, tile by tile as TiledRender does here
     (with the same settings, so the same batches); `frame_films` reads its result."""
     key = "ember-frame-" + secrets.token_hex(8)
-    wire = cluster.client.scatter([scene_to_wire(scene)])[0]  # to one worker, where it runs
-    args = (wire, dataclasses.asdict(replace(settings, workers="threads")))
+    # The scene goes inside the task, not scattered: the scheduler keeps the task's arguments,
+    # so a frame whose worker dies runs again elsewhere (a scattered frame's only copy would
+    # die with its worker), and it lives exactly as long as the task.
+    args = (scene_to_wire(scene), dataclasses.asdict(replace(settings, workers="threads")))
     return cluster.submit("frame_task", *args, dataclasses.asdict(layout), tile_size, key=key)
 
 
-def frame_films(result: dict, layout: FilmLayout) -> list[tuple[tuple, Film]]:
+def frame_films(result: dict) -> list[tuple[tuple, Film]]:
     """(crop, film) of each tile of a frame task's result, in the order they were rendered."""
     out = []
-    for crop, parts, stats in result["tiles"]:
-        film = Film(crop[3], crop[2], layout)
+    for crop, layout, parts, stats in result["tiles"]:
+        film = Film(crop[3], crop[2], FilmLayout(**layout))
         film.add(parts)
         film.stats.update(stats)
         out.append((tuple(crop), film))
@@ -514,7 +521,9 @@ def frame_task(wire, settings, layout, tile_size) -> dict:
     for tile in tiled.tiles():
         for _ in tile.passes():
             pass
-        tiles.append((tile.crop, tile.film.accumulators(), _plain_stats(tile.film.stats)))
+        layout = dataclasses.asdict(tile.film.layout)  # with what the stopping rules added
+        stats = _plain_stats(tile.film.stats)
+        tiles.append((tile.crop, layout, tile.film.accumulators(), stats))
     return {"tiles": tiles}
 
 

@@ -108,18 +108,22 @@ class TileSummary:
 
     @staticmethod
     def of(tile: Tile) -> TileSummary:
-        film = tile.film
+        return TileSummary.of_film(tile.film, tile.timed_out)
+
+    @staticmethod
+    def of_film(film: Film, timed_out: bool = False) -> TileSummary:
+        """The summary of a tile's film (rendered here or by a cluster's worker)."""
         rel = film.stats.get("rel_rmse_estimate")
         if rel is None:  # its loop was left early (Ctrl-C): estimate now
             rel = film.relative_rmse_estimate()
         counts = film.count
         return TileSummary(
-            tile.pixels,
+            film.count.size,
             dict(film.stats),
             int(counts.min()),
             int(counts.max()),
             rel * rel,
-            tile.timed_out,
+            timed_out or bool(film.stats.get("time_limit_reached")),
         )
 
 

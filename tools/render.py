@@ -11,7 +11,8 @@ and format come from the file unless given. Ctrl-C keeps the samples traced so f
 frame and stops (exit status 130); a render error exits with status 1. A mistake the user can
 fix (a missing or unreadable .blend, an unknown scene, engine or format, an empty frame range,
 an output path that cannot be written) is one line on stderr, checked before anything renders,
-and exit status 2.
+and exit status 2. `--scheduler ADDRESS` renders on a Dask cluster (scene.ember.scheduler); an
+animation then goes out frame by frame, as many frames at once as the cluster has workers.
 """
 
 from __future__ import annotations
@@ -89,6 +90,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("-E", "--engine", default="EMBER", help="render engine (default EMBER)")
     parser.add_argument("-S", "--scene", help="scene name (default: the file's active scene)")
     parser.add_argument("--samples", type=int, help="override scene.ember.samples")
+    parser.add_argument(
+        "--scheduler",
+        help="render on a Dask cluster: tcp://HOST:PORT, or local:N worker processes here",
+    )
     return parser.parse_args(argv)
 
 
@@ -178,6 +183,8 @@ def prepare(bpy, args: argparse.Namespace):
         set_file_format(scene.render.image_settings, args.render_format)
     if args.samples is not None and hasattr(scene, "ember"):
         scene.ember.samples = args.samples
+    if args.scheduler is not None and hasattr(scene, "ember"):
+        scene.ember.scheduler = args.scheduler
     frames = frames_to_render(scene, args)
     for frame in frames:
         check_writable(output_path(bpy, scene, frame))
@@ -198,8 +205,33 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f"render: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    for frame in frames:
+    queue = None
+    if args.scheduler and scene.render.engine == "EMBER" and len(frames) > 1:
+        from ember.engine import distributed
+
         try:
+            ahead = distributed.cluster_for(args.scheduler).worker_threads()
+        except distributed.ClusterError as exc:
+            print(f"render: {exc}", file=sys.stderr)
+            return EXIT_RENDER_ERROR
+        queue = distributed.frames
+    try:
+        return render_frames(bpy, scene, frames, final, queue, ahead if queue else 0)
+    finally:
+        if queue is not None:
+            queue.cancel_all()  # frames submitted but not written (an error, Ctrl-C)
+
+
+def render_frames(bpy, scene, frames: list[int], final, queue, ahead: int) -> int:
+    """Render and write each frame; the exit status. With a FrameQueue (an animation on a
+    cluster) frames are exported and submitted up to `ahead` frames before they are written,
+    so the cluster renders that many at once (engine/distributed.py)."""
+    submitted = 0
+    for index, frame in enumerate(frames):
+        try:
+            while queue is not None and submitted < min(index + 1 + ahead, len(frames)):
+                submit_frame(bpy, scene, frames[submitted], queue)
+                submitted += 1
             path = render_frame(bpy, scene, frame)
         except RuntimeError as exc:  # an engine error reported through self.report
             print(f"render: frame {frame} failed: {blender_error(exc)}", file=sys.stderr)
@@ -209,6 +241,18 @@ def main(argv: list[str] | None = None) -> int:
             print("render: cancelled; the frame keeps the samples traced so far", file=sys.stderr)
             return EXIT_CANCELLED
     return 0
+
+
+def submit_frame(bpy, scene, frame: int, queue) -> None:
+    """Export `frame` through Blender's render pipeline and submit it to the cluster whole:
+    the engine's render() only submits while the queue is `submitting`, and nothing is
+    written (no write_still); the frame's own render later writes the worker's films."""
+    scene.frame_set(frame)
+    queue.submitting = True
+    try:
+        bpy.ops.render.render(scene=scene.name)
+    finally:
+        queue.submitting = False
 
 
 if __name__ == "__main__":

@@ -100,7 +100,7 @@ def test_a_frame_task_is_the_one_process_tiled_render_bit_for_bit(cluster, scene
     settings = RenderSettings(samples=6, seed=3, batch_size=999)
     local = TiledRender(scene, settings, tile_size=16)
     future = submit_frame(cluster, scene, settings, local.layout, 16)
-    tiles = frame_films(future.result(timeout=120), local.layout)
+    tiles = frame_films(future.result(timeout=120))
     assert [crop for crop, _ in tiles] == local.crops
     for (_, film), tile in zip(tiles, local.tiles(), strict=True):
         reference = traced(tile.renderer)
@@ -132,7 +132,7 @@ for _ in renderer.passes():
 frame = d.submit_frame(cluster, scene, settings, renderer.film.layout, 64).result()
 ref = render(scene, settings)
 print(np.abs(renderer.film.sum - ref.sum).max() / ref.sum.max(),
-      np.abs(d.frame_films(frame, ref.layout)[0][1].sum - ref.sum).max())
+      np.abs(d.frame_films(frame)[0][1].sum - ref.sum).max())
 """
     out = subprocess.run(
         [sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=180
