@@ -14,13 +14,14 @@ batches of a one-process render, so its film is that render's bit for bit.
 Transport. Nothing is pickled by an Ember class or function name: inside Blender the kernel is
 `bl_ext.<repo>.ember.kernel`, which no worker can import. Tasks call `dask_entry.run`, sent by
 value (stdlib only; `detached_entry` says how). Its arguments are plain data: the kernel's own
-sources, scattered to every worker once per connection and imported there under a private name
-keyed by their hash (so every worker runs the client's kernel, whatever is installed on it);
-the scene as scene_to_wire's arrays, scattered to every worker once per render and prepared
-once per worker (cached by the scatter's content key); per task, small dicts of settings, film
-layout, camera and ranges. Results are dicts of numpy arrays: the film's accumulators of the
-pixels a task touched. Rejected: `Client.upload_file` (a zip put on sys.path under a fixed
-name: two kernels on one cluster would clash) and a WorkerPlugin (its class pickles by name).
+sources, sent once per connection and imported on each worker under a private name keyed by
+their hash (so every worker runs the client's kernel, whatever is installed on it); the scene
+as scene_to_wire's arrays, sent once per render and prepared once per worker (cached by their
+content hash); both are held as task results, not scattered (`Cluster.hold` says why); per
+task, small dicts of settings, film layout, camera and ranges. Results are dicts of numpy
+arrays: the film's accumulators of the pixels a task touched. Rejected: `Client.upload_file`
+(a zip put on sys.path under a fixed name: two kernels on one cluster would clash) and a
+WorkerPlugin (its class pickles by name).
 
 Faults. Tasks are pure functions of their arguments: when a worker dies, the scheduler reruns its
 tasks elsewhere, and the client takes one result per task key, so nothing is lost or counted
@@ -36,7 +37,9 @@ import dataclasses
 import hashlib
 import logging
 import secrets
+import threading
 import time
+import warnings
 from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -146,7 +149,7 @@ def detached_entry() -> Callable:
 
 
 def wire_bytes(wire) -> int:
-    """Bytes of the arrays in a nested dict of arrays and numbers (what a scatter sends)."""
+    """Bytes of the arrays in a nested dict of arrays and numbers (what is sent)."""
     if isinstance(wire, dict):
         return sum(wire_bytes(v) for v in wire.values())
     if isinstance(wire, np.ndarray):
@@ -156,7 +159,7 @@ def wire_bytes(wire) -> int:
 
 @dataclass(frozen=True)
 class SharedScene:
-    """A scene scattered to the workers: its content key (the workers' cache key) and future."""
+    """A scene held on the cluster: its content key (the workers' cache key) and future."""
 
     key: str
     future: object
@@ -169,8 +172,19 @@ class Cluster:
     def __init__(self, client, local_cluster=None) -> None:
         self.client, self.local_cluster = client, local_cluster
         self.entry = detached_entry()
-        # A list, so the bundle is one piece of data (a dict would be scattered value by value).
-        self.kernel = client.scatter([kernel_bundle()], broadcast=True)[0]
+        bundle = kernel_bundle()
+        self.kernel = self.hold(bundle, "ember-kernel-" + bundle["key"])
+
+    def hold(self, data: dict, key: str):
+        """A future of `data` on the cluster that survives any worker's death. Not a scatter:
+        the scheduler's memory manager drops the replicas of a broadcast (ReduceReplicas), and
+        scattered data whose last copy dies with its worker is lost for good, failing every
+        task that needs it. As a task's result (a copy by the builtin `dict`, which pickles by
+        name anywhere) it lives in the scheduler's task graph, so a lost copy is rebuilt."""
+        with warnings.catch_warnings():
+            # The data is in the graph on purpose; Dask warns of large graphs (over 10 MB).
+            warnings.simplefilter("ignore", UserWarning)
+            return self.client.submit(dict, data, key=key, pure=False)
 
     @property
     def address(self) -> str:
@@ -190,7 +204,8 @@ class Cluster:
         return int(min(limits) * SCENE_MEMORY_SHARE), min(limits)
 
     def share_scene(self, scene: Scene, max_bytes: int | None = None) -> SharedScene:
-        """Scatter the scene to every worker (a scene too large for them: SceneTooLarge)."""
+        """Put the scene on the cluster once for all of a render's tasks (`hold`); a scene
+        too large for the workers: SceneTooLarge."""
         wire = scene_to_wire(scene)
         nbytes = wire_bytes(wire)
         limit, memory = (max_bytes, 0) if max_bytes is not None else self.scene_limit()
@@ -205,8 +220,10 @@ class Cluster:
                 f"the scene's arrays take {_gb(nbytes)}, over the limit of {_gb(limit)} for "
                 f"sending a scene to the cluster ({basis})"
             )
-        future = self.client.scatter([wire], broadcast=True)[0]
-        return SharedScene(future.key, future, nbytes)
+        from dask.base import tokenize
+
+        key = "ember-scene-" + tokenize(wire)  # of the content: the workers' cache key
+        return SharedScene(key, self.hold(wire, key), nbytes)
 
     def submit(self, entry: str, *args, key: str):
         """A task calling distributed.<entry>(*args) on a worker, under `key`."""
@@ -222,8 +239,6 @@ class Cluster:
             self.client.cancel(futures)
 
     def close(self) -> None:
-        # Release the scattered kernel first: a cluster closing with scattered data logs it
-        # as lost.
         self.kernel.release()
         self.client.close()
         if self.local_cluster is not None:
@@ -243,7 +258,7 @@ def _gb(nbytes: int) -> str:
 # ---- a still, task by task ------------------------------------------------------------------
 class ClusterRenderer:
     """A Renderer whose samples are traced on a cluster: `film`, `passes()`, `scene` and
-    `settings` as Renderer's. `shared`: the scene already scattered (a tiled render's tiles
+    `settings` as Renderer's. `shared`: the scene already on the cluster (a tiled render's tiles
     share it); each tile's camera travels with its tasks."""
 
     def __init__(
@@ -385,16 +400,19 @@ class _TaskRun:
 
 def task_result(future, stopped: Callable[[], bool]):
     """The task's result, or None as soon as stopped() (polled every RESULT_POLL_SECONDS);
-    ClusterError if the task failed (its exception, or its workers dying too often)."""
-    while True:
-        try:
-            return future.result(timeout=RESULT_POLL_SECONDS)
-        except TimeoutError:
-            if stopped():
-                return None
-        except Exception as exc:
-            message = f"a task failed on the cluster: {type(exc).__name__}: {exc}"
-            raise ClusterError(message) from exc
+    ClusterError if the task failed (its exception, or its workers dying too often). It waits
+    on a done-callback, not on `future.result(timeout=...)`: polled that way under load,
+    distributed's sync() now and then raised UnboundLocalError instead of a TimeoutError."""
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    while not done.wait(RESULT_POLL_SECONDS):
+        if stopped():
+            return None
+    try:
+        return future.result()
+    except Exception as exc:
+        message = f"a task failed on the cluster: {type(exc).__name__}: {exc}"
+        raise ClusterError(message) from exc
 
 
 def work_to_wire(work: Work) -> dict:
@@ -417,7 +435,7 @@ def work_from_wire(wire: dict) -> Work:
 # ---- tiles ---------------------------------------------------------------------------------
 @dataclass
 class ClusterTiledRender(TiledRender):
-    """TiledRender with each tile's samples traced on `cluster`: the scene is scattered once
+    """TiledRender with each tile's samples traced on `cluster`: the scene is sent once
     (no BVH is built here) and every tile's tasks send only the tile's camera."""
 
     cluster: Cluster | None = None
@@ -437,9 +455,8 @@ def submit_frame(
     """A task rendering the whole frame on one worker, tile by tile as TiledRender does here
     (with the same settings, so the same batches); `frame_films` reads its result."""
     key = "ember-frame-" + secrets.token_hex(8)
-    # The scene goes inside the task, not scattered: the scheduler keeps the task's arguments,
-    # so a frame whose worker dies runs again elsewhere (a scattered frame's only copy would
-    # die with its worker), and it lives exactly as long as the task.
+    # The scene goes inside the task (Cluster.hold says why not a scatter); it lives exactly
+    # as long as the task.
     args = (scene_to_wire(scene), dataclasses.asdict(replace(settings, workers="threads")))
     return cluster.submit("frame_task", *args, dataclasses.asdict(layout), tile_size, key=key)
 
@@ -460,7 +477,8 @@ _PREPARED: OrderedDict = OrderedDict()
 
 
 def prepared_scene(scene_key: str, wire: dict, settings: RenderSettings) -> PreparedScene:
-    """This worker's prepared copy of a scattered scene, built once per scene and settings."""
+    """This worker's prepared copy of a scene held on the cluster, built once per scene and
+    settings."""
     key = (scene_key, tuple(sorted(dataclasses.asdict(settings).items())))
     if key not in _PREPARED:
         _PREPARED[key] = PreparedScene(scene_from_wire(wire), settings)

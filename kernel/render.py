@@ -165,8 +165,9 @@ class Renderer:
         work: trace these samples only (kernel/work.py), with no stopping rule but the time
         limit and should_stop; by default the settings' samples, or adaptive rounds."""
         st = self.settings
+        prepared = self.prepared  # built before the clock starts: the time limit is tracing's
         t0 = time.perf_counter()
-        if self.prepared.nothing_to_trace:
+        if prepared.nothing_to_trace:
             self._count_untraced_samples(work)
             self.prepared.close()
             return
