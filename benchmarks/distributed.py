@@ -26,12 +26,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
-from ember.kernel import RenderSettings, scenes
-from ember.kernel.distributed import TASKS_PER_WORKER, ClusterRenderer, connect
-from ember.kernel.film import Film
+# Run as a script, this file's folder is sys.path[0], and `import distributed` (Dask's, inside
+# the kernel) would import this file.
+HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != HERE]
+
+from ember.kernel import RenderSettings, scenes  # noqa: E402
+from ember.kernel.distributed import TASKS_PER_WORKER, ClusterRenderer, connect  # noqa: E402
+from ember.kernel.film import Film  # noqa: E402
 
 LINK_BYTES_PER_SECOND = 125e6  # 1 Gb/s, for the model only
 
@@ -108,23 +114,28 @@ def measure(workers: int, scene, settings, tiny_scene) -> dict:
     return run
 
 
+# A frame 10 minutes long on one worker, beside the benchmark's own (a heavy still's scale).
+LONG_FRAME_SECONDS = 600.0
+
+
 def model(one: dict, two: dict, merge: float, counts=(1, 2, 16, 64)) -> dict:
-    """Predicted speed-up S(N) on localhost and over a 1 Gb/s link (module docstring)."""
+    """Predicted speed-up S(N) on localhost and over a 1 Gb/s link, for the benchmark's frame
+    and for a frame of LONG_FRAME_SECONDS (module docstring)."""
     k = TASKS_PER_WORKER
-    t1 = one["task_seconds"]  # one worker's tracing of the whole frame
     o = two["overhead_seconds"]
     link = two["bytes_per_task"] / LINK_BYTES_PER_SECOND
 
-    def wall(n: int, serial: float) -> float:
-        return t1 / n + k * o + k * n * serial
+    def speedup(t1: float, n: int, serial: float) -> float:
+        def wall(n: int) -> float:
+            return t1 / n + k * o + k * n * serial
 
-    base = wall(1, merge)
+        return wall(1) / wall(n)
+
+    frames = {"this frame": one["task_seconds"], "10 min frame": LONG_FRAME_SECONDS}
     return {
-        n: {
-            "localhost": base / wall(n, merge),
-            "1 Gb/s link": wall(1, merge + link) / wall(n, merge + link),
-        }
-        for n in counts
+        f"{name}, {where}": {n: speedup(t1, n, serial) for n in counts}
+        for name, t1 in frames.items()
+        for where, serial in (("localhost", merge), ("1 Gb/s link", merge + link))
     }
 
 
@@ -147,6 +158,9 @@ def main() -> None:
         "one": one,
         "two": two,
         "speedup_wall": one["wall_seconds"] / two["wall_seconds"],
+        # What two workers would give with a core each: the one-worker wall time over the CPU
+        # time the two needed, per worker (a worker on a busy machine waits for a core).
+        "speedup_if_a_core_each": one["wall_seconds"] / (two["worker_cpu_seconds"] / 2),
         "merge_seconds_per_task": merge,
         "model": model(one, two, merge),
     }

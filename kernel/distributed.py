@@ -69,9 +69,9 @@ TASKS_PER_WORKER = 4
 INFLIGHT_PER_WORKER = 2
 RESULT_POLL_SECONDS = 0.05  # how often the client checks for a cancel while it waits
 CANCEL_POLL_SECONDS = 0.5  # how often a running task asks the scheduler whether to stop
-# A worker holds the scene's arrays and its prepared copy (about 2x the arrays: BVH, triangle
-# tables; measured in benchmarks/distributed.py), then films and batches: the scene may take at
-# most this share of the smallest worker's memory limit.
+# A worker holds the scene's arrays, its prepared copy (BVHs, triangle tables) and films and
+# batches beside them: the scene may take at most this share of the smallest worker's memory
+# limit (a margin chosen, not measured).
 SCENE_MEMORY_SHARE = 0.25
 PREPARED_CACHE = 2  # prepared scenes a worker keeps (a still's tiles share one)
 
