@@ -112,15 +112,22 @@ class EnvironmentEmitter:
             dv = np.maximum(np.abs(centre_v - 0.5) - 0.5 / rows, 0)
             jacobian = 16.0 * ((du[None, :] ** 2 + dv[:, None] ** 2) <= 0.25)
         else:
-            jacobian = 2 * np.pi**2 * np.sin(np.pi * (1 - centre_v))[:, None] * np.ones(cols)
-        # Texel areas -> (u, v) areas: cells of the radiance integral over directions.
-        weight = cells * jacobian / (h * w)
-        self.integral = float(weight.sum())
-        flat = np.cumsum(weight.ravel())
-        total = flat[-1] if flat.size else 0.0
-        self.cdf = np.concatenate([[0.0], flat / total]) if total > 0 else np.zeros(1)
+            jacobian = 2 * np.pi**2 * np.sin(np.pi * (1 - centre_v))[:, None]
+        # Texel areas -> (u, v) areas: cells of the radiance integral over directions. In place:
+        # an 8K image has 8 M cells, 64 MB an array.
+        weight = cells
+        weight *= jacobian / (h * w)
+        cdf = np.empty(weight.size + 1)
+        cdf[0] = 0.0
+        np.cumsum(weight.ravel(), out=cdf[1:])
+        total = float(cdf[-1])
+        self.integral = total
+        if total > 0:
+            cdf[1:] /= total
+            weight *= rows * cols / total
+        self.cdf = cdf if total > 0 else np.zeros(1)
         self.row_cdf = self.cdf[::cols]  # cdf at each row's start, and 1 at the end
-        self.cell_pdf = (weight / total * rows * cols).ravel() if total > 0 else weight.ravel()
+        self.cell_pdf = weight.ravel()
 
     # ---- lookups ----------------------------------------------------------------------------
     def texture_direction(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -80,7 +80,7 @@ MAX_RADIANCE = 1e30
 def _require_radiance(name: str, arr: np.ndarray) -> None:
     """Finite, non-negative and at most MAX_RADIANCE."""
     _require_nonnegative(name, arr)
-    if (arr > MAX_RADIANCE).any():
+    if arr.size and arr.max() > MAX_RADIANCE:
         raise SceneError(
             f"{name}: {int((arr > MAX_RADIANCE).sum())} values above {MAX_RADIANCE:g} "
             f"(largest {float(arr.max()):.3g})"
@@ -88,6 +88,10 @@ def _require_radiance(name: str, arr: np.ndarray) -> None:
 
 
 def _require_nonnegative(name: str, arr: np.ndarray) -> None:
+    # Two reductions decide the common case (NaN fails both comparisons); the counting checks
+    # run only to name what is wrong.
+    if arr.size == 0 or (arr.min() >= 0 and np.isfinite(arr.max())):
+        return
     _require_finite(name, arr)
     if (arr < 0).any():
         raise SceneError(f"{name}: negative values are not physical")
@@ -422,9 +426,12 @@ class Environment:
         img = np.ascontiguousarray(img)
         if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] < 1 or img.shape[1] < 1:
             raise SceneError(f"environment.image: expected shape (H, W, 3), got {img.shape}")
-        # float16 stops at 65504, far below MAX_RADIANCE: only its sign and finiteness matter.
-        check = _require_nonnegative if img.dtype == np.float16 else _require_radiance
-        check("environment.image", img)
+        # float16 stops at 65504, far below MAX_RADIANCE: only its sign and finiteness matter,
+        # and both are in the bits: below 0x7C00 is finite and positive (IEEE 754 binary16).
+        if img.dtype != np.float16:
+            _require_radiance("environment.image", img)
+        elif img.size and not img.view(np.uint16).max() < 0x7C00:
+            _require_nonnegative("environment.image", img)
         for name, value, choices in (
             ("projection", self.projection, PROJECTIONS),
             ("interpolation", self.interpolation, ("closest", "linear", "cubic")),

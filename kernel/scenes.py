@@ -300,3 +300,40 @@ def emissive_room(resolution=64, albedo: float = 0.5, emission: float = 0.5) -> 
         look_at([-0.3, -0.95, 1.3], [0.2, 0.1, 0.45]), width, height, screen_window=window
     )
     return Scene(camera=camera, mesh=b.mesh(), materials=materials)
+
+
+def sky_with_sun(
+    width: int = 64,
+    sun_radiance: float = 2000.0,
+    sun_theta: float = 0.7,
+    sun_phi: float = 0.5,
+    channels: int = 3,
+) -> np.ndarray:
+    """(width / 2, width, channels) float32 equirectangular HDR environment (row 0 at the
+    bottom, environment.py's convention): a blue-to-white sky over a darker ground and a sun
+    of about a texel (Gaussian falloff, `sun_radiance` at its centre) at polar angle sun_theta
+    from +Z, azimuth sun_phi from +X. A fourth channel, when asked for, is alpha 1. Built in
+    strips of rows, so an 8K image needs no float64 copy of itself."""
+    h = width // 2
+    out = np.empty((h, width, channels), np.float32)
+    if channels == 4:
+        out[..., 3] = 1.0
+    phi = np.pi - 2 * np.pi * (np.arange(width) + 0.5) / width
+    sun = np.array(
+        [np.sin(sun_theta) * np.cos(sun_phi), np.sin(sun_theta) * np.sin(sun_phi)]
+        + [np.cos(sun_theta)]
+    )
+    texel = np.pi / h
+    for r0 in range(0, h, 256):
+        rows = np.arange(r0, min(r0 + 256, h))
+        theta = np.pi * (1 - (rows + 0.5) / h)
+        st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
+        d = (st * np.cos(phi), st * np.sin(phi), np.broadcast_to(ct, (rows.size, width)))
+        up = np.clip(d[2], 0, 1)
+        sky = (0.4 + 0.6 * (1 - up), 0.6 + 0.4 * (1 - up), np.ones_like(up))
+        angle = np.arccos(np.clip(sun[0] * d[0] + sun[1] * d[1] + sun[2] * d[2], -1, 1))
+        blob = sun_radiance * np.exp(-((angle / texel) ** 2))
+        colours = zip(sky, (0.15, 0.12, 0.1), (1.0, 0.9, 0.7), strict=True)
+        for c, (sky_c, ground_c, sun_c) in enumerate(colours):
+            out[rows, :, c] = np.where(d[2] > 0, sky_c, ground_c) + sun_c * blob
+    return out

@@ -30,6 +30,7 @@ import numpy as np
 INTERPOLATIONS = ("closest", "linear", "cubic")
 EXTENSIONS = ("repeat", "extend", "clip", "mirror")
 HALF_MAX = 65504.0  # largest finite float16
+FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 HALF_ABOVE_TEXELS = 1 << 22  # images larger than 2048 x 2048 are stored as float16
 STRIP_ROWS = 256  # rows cell_weights filters at once
 _CELL_KERNELS = {
@@ -41,7 +42,21 @@ _CELL_KERNELS = {
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     """The sRGB electro-optical transfer function (IEC 61966-2-1), extended past 1 by its
-    power law as OpenColorIO's sRGB transform is; float32."""
+    power law as OpenColorIO's sRGB transform is; float32. float16 input is looked up in a
+    table of all 65536 values (the same numbers, 10x faster than the power)."""
+    if isinstance(x, np.ndarray) and x.dtype == np.float16:
+        return _half_table("decode")[x.view(np.uint16)]
+    return _srgb_to_linear(x)
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    """The inverse of srgb_to_linear; float32 (float16 input by table, as srgb_to_linear)."""
+    if isinstance(x, np.ndarray) and x.dtype == np.float16:
+        return _half_table("encode")[x.view(np.uint16)]
+    return _linear_to_srgb(x)
+
+
+def _srgb_to_linear(x) -> np.ndarray:
     x = np.asarray(x, np.float32)
     return np.where(
         x <= np.float32(0.04045),
@@ -50,14 +65,26 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     ).astype(np.float32)
 
 
-def linear_to_srgb(x: np.ndarray) -> np.ndarray:
-    """The inverse of srgb_to_linear; float32."""
+def _linear_to_srgb(x) -> np.ndarray:
     x = np.asarray(x, np.float32)
     return np.where(
         x <= np.float32(0.0031308),
         x * np.float32(12.92),
         np.float32(1.055) * np.maximum(x, 0) ** np.float32(1 / 2.4) - np.float32(0.055),
     ).astype(np.float32)
+
+
+_HALF_TABLES: dict[str, np.ndarray] = {}
+
+
+def _half_table(kind: str) -> np.ndarray:
+    """(65536,) float32: the transfer function of every float16 bit pattern."""
+    if kind not in _HALF_TABLES:
+        every = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16)
+        with np.errstate(invalid="ignore", over="ignore"):
+            fn = _srgb_to_linear if kind == "decode" else _linear_to_srgb
+            _HALF_TABLES[kind] = fn(every.astype(np.float32))
+    return _HALF_TABLES[kind]
 
 
 def compact(image: np.ndarray) -> np.ndarray:
@@ -72,6 +99,39 @@ def compact(image: np.ndarray) -> np.ndarray:
     peak = float(np.abs(image).max()) if image.size else 0.0
     dtype = np.float16 if texels > HALF_ABOVE_TEXELS and peak <= HALF_MAX else np.float32
     return np.ascontiguousarray(image, dtype=dtype)
+
+
+def clean_texels(pixels: np.ndarray, encode=None) -> np.ndarray:
+    """The (H, W, 3) texels of (H, W, C) pixels as stored for lookups (`compact`'s types), with
+    NaN, infinities and negative values set to 0 (no light), then `encode`d (e.g.
+    linear_to_srgb). One channel is grey; a fourth (alpha) is dropped. Done in strips of rows,
+    so an 8K image needs no full-size float32 copy beside its output."""
+    h, w, _ = pixels.shape
+    if h * w > HALF_ABOVE_TEXELS:
+        half = _clean_into(np.empty((h, w, 3), np.float16), pixels, encode)
+        if half is not None:
+            return half
+    return _clean_into(np.empty((h, w, 3), np.float32), pixels, encode)
+
+
+def _clean_into(out: np.ndarray, pixels: np.ndarray, encode) -> np.ndarray | None:
+    """clean_texels into `out`; None if `out` is float16 and a value exceeds its range."""
+    channels = pixels.shape[2]
+    for r0 in range(0, pixels.shape[0], STRIP_ROWS):
+        strip = pixels[r0 : r0 + STRIP_ROWS]
+        rgb = strip[..., :3] if channels >= 3 else np.repeat(strip[..., :1], 3, axis=2)
+        rgb = np.fmax(rgb, np.float32(0.0), dtype=np.float32)  # NaN and negatives -> 0
+        limit = HALF_MAX if out.dtype == np.float16 else FLOAT32_MAX
+        if (rgb > limit).any():  # one test for the rare cases: infinities, or beyond float16
+            rgb[rgb > FLOAT32_MAX] = 0.0
+            if out.dtype == np.float16 and (rgb > HALF_MAX).any():
+                return None
+        if encode is not None:
+            # Encoded from the stored precision: for float16 that is a table lookup (encode
+            # functions take float16 that way), and the result rounds to the same texels.
+            rgb = encode(rgb.astype(out.dtype))
+        out[r0 : r0 + STRIP_ROWS] = rgb
+    return out
 
 
 def lookup(
@@ -150,41 +210,69 @@ def cell_weights(
     texels, in texel areas (module docstring). `decode` maps stored values to the values the
     weights are of (srgb_to_linear for sRGB-encoded images).
     Exact for any factor dividing H and W: filtering and summing along one axis commute with
-    the other axis's. Rows are filtered in strips, so an 8K image needs no full-size float64
-    copy."""
+    the other axis's. Rows are filtered in strips and columns in bands, in float32 (every term
+    is non-negative, so sums lose no precision to cancellation): an 8K image needs no
+    full-size copy."""
     h, w, c = image.shape
     if h % factor or w % factor:
         raise ValueError(f"cell_weights: factor {factor} does not divide {h} x {w}")
     kernel = _CELL_KERNELS[interpolation]
     weights = np.ones(c) if channel_weights is None else np.asarray(channel_weights, np.float64)
-    rows = np.empty((h, w // factor), np.float64)
+    rows = np.empty((h, w // factor), np.float32)
     for r0 in range(0, h, STRIP_ROWS):
         strip = image[r0 : r0 + STRIP_ROWS]
-        strip = (strip if decode is None else decode(strip)).astype(np.float64) @ weights
-        filtered = _convolve_axis(strip, kernel, 1, extension)
-        rows[r0 : r0 + STRIP_ROWS] = _block_sum(filtered, factor, 1)
-    return _block_sum(_convolve_axis(rows, kernel, 0, extension), factor, 0)
+        strip = strip if decode is None else decode(strip)
+        channel_sum = strip.astype(np.float32, copy=False) @ weights.astype(np.float32)
+        rows[r0 : r0 + STRIP_ROWS] = _filtered_block_sums(channel_sum, kernel, factor, 1, extension)
+    cells = np.empty((h // factor, w // factor), np.float64)
+    for c0 in range(0, w // factor, STRIP_ROWS):
+        band = rows[:, c0 : c0 + STRIP_ROWS]
+        cells[:, c0 : c0 + STRIP_ROWS] = _filtered_block_sums(band, kernel, factor, 0, extension)
+    return cells
+
+
+def _filtered_block_sums(
+    a: np.ndarray, kernel: np.ndarray, factor: int, axis: int, extension: str
+) -> np.ndarray:
+    """Sums over consecutive blocks of `factor` samples along `axis` (0 or 1) of the 2D `a`
+    convolved with the odd, centred `kernel`. Summing a block of the convolution is summing
+    shifted blocks of the input, one per tap: sum_i (k * a)[i] = sum_j k_j sum_i a[i + j].
+    So no full-resolution convolution is ever formed."""
+    reach = kernel.size // 2
+    n = a.shape[axis]
+    padded = _pad(a, reach, axis, extension)
+    out = None
+    for j, weight in enumerate(kernel):
+        shifted = padded[j : j + n] if axis == 0 else padded[:, j : j + n]
+        part = _block_sum(shifted, factor, axis)
+        if out is None:
+            out = part * a.dtype.type(weight)
+        else:
+            out += a.dtype.type(weight) * part
+    return out
+
+
+def _pad(a: np.ndarray, reach: int, axis: int, extension: str) -> np.ndarray:
+    """`a` with `reach` samples more at both ends of `axis`, continued by the extension rule
+    (zeros for clip)."""
+    if reach == 0:
+        return a
+    n = a.shape[axis]
+    ends = np.concatenate([np.arange(-reach, 0), np.arange(n, n + reach)])
+    outside = np.take(a, _wrap(ends, n, "extend" if extension == "clip" else extension), axis)
+    if extension == "clip":  # black outside the image
+        outside = np.zeros_like(outside)
+    left, right = np.split(outside, 2, axis=axis)
+    return np.concatenate([left, a, right], axis=axis)
 
 
 def _block_sum(a: np.ndarray, factor: int, axis: int) -> np.ndarray:
+    """Sums of consecutive blocks of `factor` samples along `axis`: as `factor` strided slices
+    added (a reduction over a short axis is ~20x slower in numpy)."""
     if factor == 1:
         return a
-    shape = list(a.shape)
-    shape[axis : axis + 1] = [shape[axis] // factor, factor]
-    return a.reshape(shape).sum(axis=axis + 1)
-
-
-def _convolve_axis(a: np.ndarray, kernel: np.ndarray, axis: int, extension: str) -> np.ndarray:
-    reach = kernel.size // 2
-    if reach == 0:
-        return a * kernel[0]
-    n = a.shape[axis]
-    index = np.arange(-reach, n + reach)
-    padded = np.take(a, _wrap(index, n, "extend" if extension == "clip" else extension), axis)
-    if extension == "clip":  # black outside the image
-        outside = (index < 0) | (index >= n)
-        padded[(slice(None),) * axis + (outside,)] = 0.0
-    out = np.zeros_like(a)
-    for k, weight in enumerate(kernel):
-        out += weight * np.take(padded, np.arange(k, k + n), axis=axis)
+    first = a[0::factor] if axis == 0 else a[:, 0::factor]
+    out = first.copy()
+    for k in range(1, factor):
+        out += a[k::factor] if axis == 0 else a[:, k::factor]
     return out

@@ -8,36 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ember.kernel import Environment
-from ember.kernel.environment import equirectangular_direction
-
-
-def sky_with_sun(
-    width: int = 64, sun_radiance: float = 2000.0, sun_theta: float = 0.7, sun_phi: float = 0.5
-) -> np.ndarray:
-    """(width / 2, width, 3) float32 equirectangular HDR: a blue-to-white sky gradient over a
-    darker ground, and a sun of a few texels (Gaussian falloff) at polar angle sun_theta from
-    +Z, azimuth sun_phi from +X."""
-    h = width // 2
-    u = (np.arange(width) + 0.5) / width
-    v = (np.arange(h) + 0.5) / h
-    uu, vv = np.meshgrid(u, v)
-    d = equirectangular_direction(uu.ravel(), vv.ravel()).reshape(3, h, width)
-    up = np.clip(d[2], 0, 1)
-    sky = np.stack([0.4 + 0.6 * (1 - up), 0.6 + 0.4 * (1 - up), np.ones_like(up)], axis=-1)
-    ground = np.array([0.15, 0.12, 0.1])
-    image = np.where((d[2] > 0)[..., None], sky, ground)
-    sun = np.array(
-        [
-            np.sin(sun_theta) * np.cos(sun_phi),
-            np.sin(sun_theta) * np.sin(sun_phi),
-            np.cos(sun_theta),
-        ]
-    )
-    cos_to_sun = np.einsum("k,khw->hw", sun, d)
-    texel = np.pi / h
-    blob = np.exp(-((np.arccos(np.clip(cos_to_sun, -1, 1)) / texel) ** 2))
-    image = image + sun_radiance * blob[..., None] * np.array([1.0, 0.9, 0.7])
-    return image.astype(np.float32)
+from ember.kernel.scenes import sky_with_sun
 
 
 def rotation_z(angle: float) -> np.ndarray:

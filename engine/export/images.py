@@ -8,18 +8,25 @@ encoded ("srgb"): a byte image as it is, a float one re-encoded from Blender's l
 used as they are; any other colour space is treated as sRGB and said so.
 
 Images are read with `pixels.foreach_get` (one copy into numpy; `pixels[:]` builds a Python
-list, 100x slower) and kept in a small cache keyed by what determines their pixels, so the
-viewport's re-exports do not read an 8K HDRI again. An image Blender had not loaded before is
-freed from Blender's memory once read.
+list, 100x slower), freed from Blender's memory at once if Blender had not loaded them before,
+then cleaned and compacted strip by strip (textures.clean_texels: no second float32 copy), and
+kept in a small cache keyed by what determines their pixels (not `Image.size`, whose reading
+decodes the file), so the viewport's re-exports do not read an 8K HDRI again.
+
+Not done: decoding a file with the `imbuf` module and reading its buffer without the copy.
+Under bpy 5.3 its float values differ from `Image.pixels` for the same file depending on the
+image's colour space and the file's metadata (Blender converts on load in ways the Python API
+does not expose), so the one copy stays: an 8K HDRI briefly holds Blender's buffer and ours.
 """
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 
 import numpy as np
 
-from ...kernel.textures import compact, linear_to_srgb
+from ...kernel.textures import clean_texels, linear_to_srgb
 from .report import ExportWarnings
 
 # Colour spaces whose values are used as they are (Blender 4.x / 5.x OCIO config names).
@@ -58,18 +65,33 @@ def image_rgb(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, s
 
 
 def _cache_key(image):
-    """What an image's pixels depend on; None for images edited in memory (never cached)."""
+    """What an image's pixels depend on; None for images edited in memory (never cached). Not
+    `image.size`: reading it decodes the file."""
     if image.is_dirty or image.source not in ("FILE", "GENERATED"):
         return None
     packed = image.packed_file
-    return (
-        image.name_full,
-        image.filepath_raw,
-        tuple(image.size),
-        image.colorspace_settings.name,
-        image.source,
-        None if packed is None else packed.size,
-    )
+    if image.source == "GENERATED":
+        origin = (image.generated_type, image.generated_width, image.generated_height,
+                  tuple(image.generated_color), image.use_generated_float)  # fmt: skip
+    elif packed is not None:
+        origin = ("packed", packed.size)
+    else:
+        origin = _file_stamp(image)
+    return (image.name_full, image.filepath_raw, image.colorspace_settings.name, origin)
+
+
+def _file_stamp(image) -> tuple | None:
+    try:
+        stat = os.stat(_abspath(image))
+    except OSError:
+        return None
+    return (stat.st_size, stat.st_mtime_ns)
+
+
+def _abspath(image) -> str:
+    import bpy
+
+    return bpy.path.abspath(image.filepath_raw, library=image.library)
 
 
 def _read(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, str] | None:
@@ -79,19 +101,15 @@ def _read(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, str] 
     if width <= 0 or height <= 0 or channels <= 0:
         warnings.add(f"Image '{image.name}' has no pixels (missing file?): rendered magenta", user)
         return None
+    is_float = image.is_float
     flat = np.empty(width * height * channels, np.float32)
     image.pixels.foreach_get(flat)
     if not was_loaded:
-        image.buffers_free()
+        image.buffers_free()  # before cleaning: Blender's copy and ours never meet a third
     pixels = flat.reshape(height, width, channels)
-    if channels >= 3:
-        rgb = pixels[..., :3]
-    else:
-        rgb = np.repeat(pixels[..., :1], 3, axis=2)
-    rgb = np.where(np.isfinite(rgb), np.maximum(rgb, 0.0), 0.0)
     space = image.colorspace_settings.name
     if space in LINEAR_SPACES:
-        return compact(rgb), "linear"
+        return clean_texels(pixels), "linear"
     if space not in SRGB_SPACES:
         warnings.add(f"Image '{image.name}': colour space '{space}' is read as sRGB", user)
-    return compact(rgb if not image.is_float else linear_to_srgb(rgb)), "srgb"
+    return clean_texels(pixels, linear_to_srgb if is_float else None), "srgb"

@@ -171,3 +171,19 @@ def test_a_cancel_stops_the_bake_at_once(ember_engine):
     light = export_world(ember_engine, ExportWarnings(), SMALL_MAP + 4, should_stop=lambda: True)
     assert light.environment is None
     assert time.perf_counter() - t0 < 2.0
+
+
+def test_a_cached_image_is_not_decoded_again(ember_engine, tmp_path):
+    """Re-exports (the viewport's) find the image in the cache without Blender decoding the
+    file again: the key reads nothing that loads it."""
+    from ember.engine.export import images
+
+    stage(ember_engine)
+    image = sb.byte_image_file("cached", np.full((4, 8, 3), 0.5), tmp_path / "cached.png")
+    sb.environment_world(ember_engine, image)
+    images._cache.clear()
+    first = export_scene(sb.depsgraph()).scene.environment
+    assert not image.has_data  # read, then freed from Blender's memory
+    again = export_scene(sb.depsgraph()).scene.environment
+    assert not image.has_data
+    assert again.image is first.image
