@@ -49,6 +49,8 @@ class FilmLayout:
         is exact up to 2^24 samples of a pixel, beyond the sampler's 2^20 (sampler.py).
     depth: the Depth pass (float64 sum, uint32 count of hits). normal: the Normal pass
         (float64). cost: rays per sample, which adaptive sampling reads (float64).
+    denoising: the denoiser's guides, Denoising Albedo and Denoising Normal (denoising.py;
+        2 x 3 float64). Off unless asked for: tracing them costs a little on every bounce.
     moments: the second moment (sum of squares, 3 float64) of every pixel ("all": the Noise
         pass, adaptive sampling, `variance`), of only the rows the progressive noise estimate
         reads ("estimate": every noise_row_step-th row with its neighbours, so
@@ -61,6 +63,7 @@ class FilmLayout:
     normal: bool = True
     cost: bool = True
     moments: Moments = "all"
+    denoising: bool = False
 
     def __post_init__(self) -> None:
         if self.moments not in ("all", "estimate", "none"):
@@ -76,13 +79,15 @@ class FilmLayout:
     def bytes_per_pixel(self, height: int, width: int) -> float:
         """Bytes a pixel of a height x width film takes."""
         size = 24 + 4 + 4 * self.alpha + 12 * self.depth + 24 * self.normal + 8 * self.cost
+        size += 48 * self.denoising
         step = self.moment_row_step(height, width)
         if step and height > 0:
             size += 24 * moment_rows(height, step).size / height
         return float(size)
 
 
-# Everything: what the kernel's own callers (tests, benchmarks, render()) get by default.
+# Every pass but the denoising features: what the kernel's own callers (tests, benchmarks,
+# render()) get by default.
 FULL_LAYOUT = FilmLayout()
 
 
@@ -102,6 +107,8 @@ class Film:
         self.depth_count = np.zeros(n, np.uint32) if lay.depth else None
         self.normal_sum = np.zeros((n, 3)) if lay.normal else None
         self.cost_sum = np.zeros(n) if lay.cost else None  # rays cast, when splat gets costs
+        self.albedo_sum = np.zeros((n, 3)) if lay.denoising else None
+        self.feature_normal_sum = np.zeros((n, 3)) if lay.denoising else None
         # Second moment: of every pixel, or of the rows `moment_rows` lists (slot r of
         # `_moment_slot` is row r's place among them, -1 for rows not kept), or none.
         self.moment_row_step = lay.moment_row_step(self.height, self.width)
@@ -133,7 +140,7 @@ class Film:
     def accumulators(self) -> dict[str, np.ndarray]:
         """The accumulators this film keeps, by name (sum, count, sum_sq, alpha_sum, ...)."""
         names = ("sum", "count", "sum_sq", "alpha_sum", "depth_sum", "depth_count")
-        names += ("normal_sum", "cost_sum")
+        names += ("normal_sum", "cost_sum", "albedo_sum", "feature_normal_sum")
         return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
     def window(self, lo: int, hi: int) -> dict[str, np.ndarray]:
@@ -171,10 +178,13 @@ class Film:
         depth: np.ndarray,
         normal: np.ndarray,
         cost: np.ndarray | None = None,
+        albedo: np.ndarray | None = None,
+        feature_normal: np.ndarray | None = None,
     ) -> None:
         """Add one sample per entry: pixel (N,) int, radiance (N, 3), alpha (N,),
-        depth (N,) (inf where the camera ray missed), normal (N, 3). What the layout does not
-        keep is ignored."""
+        depth (N,) (inf where the camera ray missed), normal (N, 3), cost (N,), and the
+        denoising features albedo and feature_normal (N, 3). What the layout does not keep is
+        ignored."""
         if pixel.size == 0:
             return
         where, local, n = _footprint(pixel)
@@ -196,6 +206,9 @@ class Film:
             increments.append((self.normal_sum, where, per_channel(normal)))
         if self.cost_sum is not None and cost is not None:
             increments.append((self.cost_sum, where, np.bincount(local, cost, n)))
+        if self.albedo_sum is not None and albedo is not None:
+            increments.append((self.albedo_sum, where, per_channel(albedo)))
+            increments.append((self.feature_normal_sum, where, per_channel(feature_normal)))
         if self.has_all_moments:
             increments.append((self.sum_sq, where, per_channel(radiance * radiance)))
         elif self.sum_sq is not None:
@@ -269,6 +282,18 @@ class Film:
         """(H, W, 3) mean world-space shading normal at the camera hit (0 where rays missed),
         of image rows `rows`."""
         total = self._rows(self._require(self.normal_sum, "normals"), rows)
+        return total / np.maximum(self._rows(self.count, rows), 1)[..., None]
+
+    def denoising_albedo(self, rows: slice = slice(None)) -> np.ndarray:
+        """(H, W, 3) mean albedo at each path's first non-specular hit (denoising.py), of
+        image rows `rows`."""
+        total = self._rows(self._require(self.albedo_sum, "denoising features"), rows)
+        return total / np.maximum(self._rows(self.count, rows), 1)[..., None]
+
+    def denoising_normal(self, rows: slice = slice(None)) -> np.ndarray:
+        """(H, W, 3) mean camera-space shading normal at each path's first non-specular hit
+        (denoising.py; not renormalised, 0 where paths escaped), of image rows `rows`."""
+        total = self._rows(self._require(self.feature_normal_sum, "denoising features"), rows)
         return total / np.maximum(self._rows(self.count, rows), 1)[..., None]
 
     def standard_error(self) -> np.ndarray:

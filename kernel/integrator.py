@@ -23,6 +23,7 @@ import numpy as np
 from . import bsdf as bsdf_layer
 from . import sampler as samples
 from .camera import camera_depth
+from .denoising import Features
 from .geometry import SHADOW_SHORTEN, spawn
 from .lights import DISTANT
 from .mis import mis_weight
@@ -51,15 +52,23 @@ class BatchResult:
     cost: np.ndarray  # (N,) rays each path cast: what a sample of its pixel costs
     rays: dict
     rejected: int
+    albedo: np.ndarray | None = None  # (N, 3) Denoising Albedo, when asked for (denoising.py)
+    feature_normal: np.ndarray | None = None  # (N, 3) Denoising Normal, camera space
 
 
 class Outputs:
     """Per-work-item results of a batch, written as paths pass vertices or finish.
 
     cost (rays each item cast) is kept only when asked for (adaptive sampling weighs pixels by
-    it); the ray counts per kind always."""
+    it), and so are the denoising features; the ray counts per kind always."""
 
-    def __init__(self, n: int, track_cost: bool, clamp: tuple[float, float] = (0.0, 0.0)):
+    def __init__(
+        self,
+        n: int,
+        track_cost: bool,
+        clamp: tuple[float, float] = (0.0, 0.0),
+        features: Features | None = None,
+    ):
         self.radiance = np.zeros((3, n))
         # Cycles' Clamp Direct / Indirect (film_clamp_light): a contribution whose R + G + B
         # exceeds 3 x the limit is scaled down to it; direct = found at the camera's vertex
@@ -69,6 +78,7 @@ class Outputs:
         self.depth = np.full(n, np.inf)
         self.normal = np.zeros((3, n), F32)
         self.cost = np.zeros(n) if track_cost else None
+        self.features = features
         self.rays = {"camera": 0, "bounce": 0, "shadow": 0, "light_geometry": 0}
 
     def add(self, item: np.ndarray, contribution: np.ndarray, depth: np.ndarray) -> None:
@@ -87,13 +97,19 @@ class Outputs:
 
 
 def trace_batch(
-    ps: PreparedScene, pixel: np.ndarray, sample: np.ndarray, track_cost: bool = False
+    ps: PreparedScene,
+    pixel: np.ndarray,
+    sample: np.ndarray,
+    track_cost: bool = False,
+    features: bool = False,
 ) -> BatchResult:
-    """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data."""
+    """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data
+    (with `features`, the denoising albedo and normal too)."""
     n = pixel.shape[0]
     st = ps.settings
     clamp = (st.clamp_direct / ps.radiance_scale, st.clamp_indirect / ps.radiance_scale)
-    out = Outputs(n, track_cost, clamp)
+    camera_from_world = np.linalg.inv(ps.scene.camera.world_from_camera[:3, :3])
+    out = Outputs(n, track_cost, clamp, Features(n, camera_from_world) if features else None)
     lanes = min(n, LANES)
     seeds = ps.sampler.pixel_seeds(ps.scene.camera.frame_pixel(pixel))
     rev = ps.sampler.reversed_samples(sample)
@@ -113,9 +129,11 @@ def trace_batch(
     rejected = int(n - np.count_nonzero(finite))
     if rejected:
         radiance[:, ~finite] = 0.0
+    f = out.features
     return BatchResult(
-        pixel, sample, radiance.T, out.alpha, out.depth, out.normal.T, out.cost, out.rays, rejected
-    )
+        pixel, sample, radiance.T, out.alpha, out.depth, out.normal.T, out.cost, out.rays,
+        rejected, f.albedo.T if f else None, f.normal.T if f else None,
+    )  # fmt: skip
 
 
 def camera_paths(ps, pixel, seeds, rev, start: int, k: int, out: Outputs) -> PathState:
@@ -146,6 +164,8 @@ def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
     add_escaped(ps, paths, np.flatnonzero(~hit), out)
     si = surface_interaction(ps, paths, np.flatnonzero(hit), prim, t, b1, b2)
     record_first_hit(ps, si, out)
+    if out.features is not None:
+        out.features.record(ps.kinds_present, si)
     add_surface_emission(ps, paths, si, out)
     si = russian_roulette(ps, si)
     if ps.do_nee:

@@ -71,6 +71,7 @@ class Renderer:
         self.film = Film(rows, cols, film_layout(layout, settings))
         # Rays per sample of each pixel (film.cost_sum), when the layout keeps them.
         self.track_cost = self.film.cost_sum is not None
+        self.track_features = self.film.albedo_sum is not None  # the denoising features
         # The odd-indexed half of the pilot, for adaptive.py's cross-validation.
         self.pilot = min(settings.adaptive_min_samples, settings.samples)
         self.pilot_half = Film(rows, cols, PILOT_HALF_LAYOUT) if self.adaptive else None
@@ -175,7 +176,7 @@ class Renderer:
             batches = work.batches(self._batch(work.total))
         else:
             batches = self._adaptive_work() if self.adaptive else self._uniform_work()
-        pool = self._pool = batch_executor(self.prepared, st, self.track_cost)
+        pool = self._pool = batch_executor(self.prepared, st, self.track_cost, self.track_features)
         feed = _Feeder(batches, pool, t0 + st.time_limit if st.time_limit else None)
 
         def stop_requested() -> bool:
@@ -233,7 +234,10 @@ class Renderer:
             self._pool.shutdown(wait=True)
 
     def _splat(self, res) -> None:
-        self.film.splat(res.pixel, res.radiance, res.alpha, res.depth, res.normal, res.cost)
+        self.film.splat(
+            res.pixel, res.radiance, res.alpha, res.depth, res.normal, res.cost,
+            res.albedo, res.feature_normal,
+        )  # fmt: skip
         if self.pilot_half is not None:
             half = (res.sample < self.pilot) & (res.sample % 2 == 1)
             if half.any():

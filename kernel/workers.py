@@ -51,12 +51,14 @@ START_SECONDS = 60.0  # a worker that has not connected by then failed to start
 class ThreadBatches:
     """Batches traced by threads sharing the prepared scene."""
 
-    def __init__(self, prepared: PreparedScene, threads: int, track_cost: bool) -> None:
-        self.prepared, self.track_cost = prepared, track_cost
+    def __init__(
+        self, prepared: PreparedScene, threads: int, track_cost: bool, features: bool = False
+    ) -> None:
+        self.prepared, self.track = prepared, (track_cost, features)
         self.pool = ThreadPoolExecutor(threads)
 
     def submit(self, pixel, sample) -> Future:
-        return self.pool.submit(trace_batch, self.prepared, pixel, sample, self.track_cost)
+        return self.pool.submit(trace_batch, self.prepared, pixel, sample, *self.track)
 
     def shutdown(self, wait: bool) -> None:
         # Never wait for batches still tracing unless asked: a cancel returns within one poll;
@@ -68,8 +70,15 @@ class ProcessBatches:
     """Batches traced by worker processes, each with its own prepared scene. At most one batch
     per worker is in flight (the renderer keeps `workers` batches in flight)."""
 
-    def __init__(self, scene, settings: RenderSettings, workers: int, track_cost: bool):
-        self.track_cost = track_cost
+    def __init__(
+        self,
+        scene,
+        settings: RenderSettings,
+        workers: int,
+        track_cost: bool,
+        features: bool = False,
+    ):
+        self.track = (track_cost, features)
         key = secrets.token_bytes(16)
         server = socket.create_server(("127.0.0.1", 0))  # localhost only
         server.settimeout(START_SECONDS)
@@ -115,7 +124,7 @@ class ProcessBatches:
                 self.idle.append(k)
                 continue
             self.pending[k] = future
-            self.conns[k].send(("batch", pixel, sample, self.track_cost))
+            self.conns[k].send(("batch", pixel, sample, *self.track))
 
     def _read(self, k: int) -> None:
         conn = self.conns[k]
@@ -180,9 +189,9 @@ def serve(address, key: bytes) -> None:
         message = conn.recv()
         if message[0] == "stop":
             return
-        _, pixel, sample, track_cost = message
+        _, pixel, sample, track_cost, features = message
         try:
-            res = trace_batch(prepared, pixel, sample, track_cost)
+            res = trace_batch(prepared, pixel, sample, track_cost, features)
             conn.send(tuple(getattr(res, f.name) for f in dataclasses.fields(res)))
         except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
             conn.send(RuntimeError(f"{type(exc).__name__}: {exc}"))
@@ -219,11 +228,16 @@ def scene_from_wire(wire: dict):
 AUTO_THREAD_LIMIT = 2
 
 
-def batch_executor(prepared: PreparedScene, settings: RenderSettings, track_cost: bool):
-    """Threads or worker processes for the renderer's batches (settings.workers)."""
+def batch_executor(
+    prepared: PreparedScene, settings: RenderSettings, track_cost: bool, features: bool = False
+):
+    """Threads or worker processes for the renderer's batches (settings.workers); features:
+    trace the denoising features too."""
     processes = settings.workers == "processes" or (
         settings.workers == "auto" and settings.threads > AUTO_THREAD_LIMIT
     )
     if processes:
-        return ProcessBatches(prepared.scene, prepared.settings, settings.threads, track_cost)
-    return ThreadBatches(prepared, settings.threads, track_cost)
+        return ProcessBatches(
+            prepared.scene, prepared.settings, settings.threads, track_cost, features
+        )
+    return ThreadBatches(prepared, settings.threads, track_cost, features)

@@ -41,7 +41,9 @@ def hit_probability(pixel: np.ndarray) -> np.ndarray:
     return np.where(pixel % RES < RES // 2, RARE, COMMON)
 
 
-def synthetic_batch(ps, pixel: np.ndarray, sample: np.ndarray, track_cost=False) -> BatchResult:
+def synthetic_batch(
+    ps, pixel: np.ndarray, sample: np.ndarray, track_cost=False, features=False
+) -> BatchResult:
     sampler = ps.sampler
     u = sampler.draw(sampler.pixel_seeds(pixel), sampler.reversed_samples(sample), 0, 1)[0]
     value = np.where(u < hit_probability(pixel), BRIGHT, 0.0)

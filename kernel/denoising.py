@@ -1,0 +1,97 @@
+"""Denoising features: the albedo and normal of each camera path's first non-specular hit.
+
+Follows Cycles' film_write_denoising_features_surface (intern/cycles/kernel/film/
+denoising_passes.h): a path carries a feature throughput, 1 at the camera; at each surface hit
+the BSDF's lobes are split into diffuse-like and specular-like ones. While 75% or more of the
+lobes' sample weight is specular-like the hit is passed through (the throughput is multiplied by
+the specular lobes' albedo, as through a mirror); at the first other hit the path writes
+
+    albedo = throughput * (sum of the diffuse-like lobes' albedo)
+    normal = (sum of every lobe's normal * its sample weight) / (sum of the weights),
+
+turned into Cycles' camera space (x right, y up, z along the view direction), and writes no
+more. Escaped rays write nothing (0), as in Cycles' shade_background.h. The film averages the
+features over samples, like the colour. One difference: Cycles writes a vertex's features after
+Russian roulette and the bounce limit let the path go on; here every hit writes them, so a
+pixel seen through a mirror at the bounce limit still has its guide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import bsdf as bsdf_layer
+from .vec import F32, gather, scatter, select
+
+# Cycles' split (bsdf_get_specular_roughness_squared(sc) > sqr(0.075f)): a lobe of roughness at
+# or below this is specular-like. Ember's lobes are Lambert (rough) and the ideal mirror (delta);
+# a layer with rough glossy lobes classifies them by this threshold.
+SPECULAR_ROUGHNESS = 0.075
+
+
+@dataclass
+class FeatureLobes:
+    """A BSDF's lobes at N hits, as the denoising features read them."""
+
+    diffuse_albedo: np.ndarray  # (3, N) float64 albedo of the diffuse-like lobes
+    specular_albedo: np.ndarray  # (3, N) float64 albedo of the specular-like lobes
+    diffuse_weight: np.ndarray  # (N,) sample weight of the diffuse-like lobes
+    weight: np.ndarray  # (N,) sample weight of every lobe
+    normal: np.ndarray  # (3, N) sample-weighted sum of the lobes' shading normals
+
+
+def is_specular(bsdf) -> bool:
+    """Whether every lobe of `bsdf` is specular-like: Ember's BSDFs have one lobe each, the
+    mirror a delta (roughness 0 <= SPECULAR_ROUGHNESS), Lambert a rough one."""
+    return bool(bsdf.is_delta)
+
+
+def feature_lobes(bsdf, si, sel) -> FeatureLobes:
+    """The lobes of one BSDF kind at the hits `sel` of `si`: one lobe of albedo si.albedo
+    (Lambert's reflectance, the mirror's) about the shading normal, of sample weight the
+    albedo's average (Cycles' sample_weight = |average(weight)|; a black lobe weighs 0, as a
+    closure Cycles never allocates, so a pure emitter writes albedo and normal 0)."""
+    albedo = select(si.albedo, sel)
+    zero = np.zeros_like(albedo)
+    weight = np.abs(albedo.mean(axis=0))
+    normal = select(si.ns, sel).astype(np.float64) * weight
+    if is_specular(bsdf):
+        return FeatureLobes(zero, albedo, np.zeros_like(weight), weight, normal)
+    return FeatureLobes(albedo, zero, weight, weight, normal)
+
+
+class Features:
+    """Per-work-item feature state and results of one batch (integrator.Outputs keeps one
+    when the film asks for denoising features)."""
+
+    def __init__(self, n: int, camera_from_world: np.ndarray) -> None:
+        self.pending = np.ones(n, bool)  # no feature written yet
+        self.throughput = np.ones((3, n))
+        self.albedo = np.zeros((3, n))
+        self.normal = np.zeros((3, n), F32)
+        # Cycles' camera space: Blender's (x right, y up, looking down -z) with z flipped.
+        self.rotation = np.diag([1.0, 1.0, -1.0]) @ camera_from_world
+
+    def record(self, kinds_present, si) -> None:
+        """Write the features of the hits whose path has none yet, or pass them through."""
+        lanes = np.flatnonzero(self.pending[si.item])
+        if lanes.size == 0:
+            return
+        sub = si if lanes.size == si.size else si.take(lanes)
+        for bsdf, sel in bsdf_layer.by_kind(kinds_present, sub):
+            self._record(bsdf, sub, sel)
+
+    def _record(self, bsdf, si, sel) -> None:
+        lobes = feature_lobes(bsdf, si, sel)
+        item = select(si.item, sel)
+        # Cycles: write unless 75% or more of the weight is specular-like (or there is none).
+        write = (lobes.weight == 0) | (4 * lobes.diffuse_weight > lobes.weight)
+        done, through = item[write], item[~write]
+        normal = lobes.normal[:, write] / np.maximum(lobes.weight[write], 1e-30)
+        scatter(self.normal, done, (self.rotation @ normal).astype(F32))
+        scatter(self.albedo, done, gather(self.throughput, done) * lobes.diffuse_albedo[:, write])
+        self.pending[done] = False
+        scatter(self.throughput, through, gather(self.throughput, through) *
+                lobes.specular_albedo[:, ~write])  # fmt: skip
