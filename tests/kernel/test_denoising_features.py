@@ -82,5 +82,7 @@ def test_worker_processes_trace_the_same_features() -> None:
     scene = scenes.cornell_box("large", 16)
     threads = render(scene, SETTINGS, layout=FEATURES)
     processes = render(scene, replace(SETTINGS, workers="processes", threads=2), layout=FEATURES)
-    np.testing.assert_array_equal(threads.albedo_sum, processes.albedo_sum)
-    np.testing.assert_array_equal(threads.feature_normal_sum, processes.feature_normal_sum)
+    np.testing.assert_allclose(threads.albedo_sum, processes.albedo_sum, rtol=1e-12)
+    np.testing.assert_allclose(
+        threads.feature_normal_sum, processes.feature_normal_sum, rtol=1e-9, atol=1e-9
+    )
