@@ -12,7 +12,6 @@ API: https://www.openimagedenoise.org/documentation.html (OIDN 2.x C API).
 from __future__ import annotations
 
 import ctypes
-import os
 import sys
 from pathlib import Path
 
@@ -21,6 +20,12 @@ import numpy as np
 OIDN_DEVICE_TYPE_CPU = 1
 OIDN_FORMAT_FLOAT3 = 3
 OIDN_ERROR_NONE = 0
+OIDN_QUALITY_HIGH = 6  # Cycles' default denoising quality (OIDN 2.x oidn.h)
+# Cycles' Prefilter setting (denoiser_oidn.cpp): ACCURATE denoises the albedo and normal guides
+# first, each with its own RT filter, then tells the colour filter they are clean (cleanAux);
+# FAST hands the noisy guides to the colour filter, which then expects them noisy; NONE hands
+# them over as clean.
+PREFILTERS = ("ACCURATE", "FAST", "NONE")
 
 _NAMES = {
     "linux": ["libOpenImageDenoise.so.2", "libOpenImageDenoise.so"],
@@ -74,6 +79,8 @@ def _declare(lib: ctypes.CDLL) -> None:
     lib.oidnNewFilter.restype, lib.oidnNewFilter.argtypes = p, [p, c]
     lib.oidnSetSharedFilterImage.argtypes = [p, c, p, ctypes.c_int, sz, sz, sz, sz, sz]
     lib.oidnSetFilterBool.argtypes = [p, c, ctypes.c_bool]
+    lib.oidnSetFilterInt.argtypes = [p, c, ctypes.c_int]
+    lib.oidnSetDeviceInt.argtypes = [p, c, ctypes.c_int]
     lib.oidnCommitFilter.argtypes = [p]
     lib.oidnExecuteFilter.argtypes = [p]
     lib.oidnGetDeviceError.restype = ctypes.c_int
@@ -94,34 +101,54 @@ def denoise(
     albedo: np.ndarray | None = None,
     normal: np.ndarray | None = None,
     threads: int = 0,
+    prefilter: str = "ACCURATE",
 ) -> np.ndarray:
     """The denoised (H, W, 3) float32 image of an HDR scene-linear `color`, with the optional
-    (H, W, 3) first-hit `albedo` and `normal` guides (OIDN wants both or albedo alone). Row order
-    does not matter as long as all three share it."""
+    (H, W, 3) first-hit `albedo` and `normal` guides (OIDN wants both or albedo alone), the
+    guides prefiltered as Cycles' `prefilter` setting (PREFILTERS). Row order does not matter
+    as long as all three share it. threads: OIDN's worker threads (0: all cores)."""
+    if prefilter not in PREFILTERS:
+        raise ValueError(f"prefilter must be one of {PREFILTERS}, not {prefilter!r}")
     lib = library()
     h, w = color.shape[:2]
-    images = {"color": color, "albedo": albedo, "normal": normal if albedo is not None else None}
-    buffers = {k: np.ascontiguousarray(v, np.float32) for k, v in images.items() if v is not None}
+    guides = {"albedo": albedo, "normal": normal if albedo is not None else None}
+    guides = {k: np.array(v, np.float32, order="C") for k, v in guides.items() if v is not None}
     output = np.empty((h, w, 3), np.float32)
-    if threads:
-        os.environ.setdefault("OIDN_NUM_THREADS", str(threads))
     device = lib.oidnNewDevice(OIDN_DEVICE_TYPE_CPU)
     if not device:
         raise DenoiserUnavailable("Open Image Denoise: no CPU device")
     try:
+        if threads:
+            lib.oidnSetDeviceInt(device, b"numThreads", int(threads))
         lib.oidnCommitDevice(device)
-        flt = lib.oidnNewFilter(device, b"RT")
-        try:
-            for name, buf in [*buffers.items(), ("output", output)]:
-                lib.oidnSetSharedFilterImage(
-                    flt, name.encode(), buf.ctypes.data, OIDN_FORMAT_FLOAT3, w, h, 0, 12, 12 * w
-                )
-            lib.oidnSetFilterBool(flt, b"hdr", True)
-            lib.oidnCommitFilter(flt)
-            lib.oidnExecuteFilter(flt)
-            _check(lib, device)
-        finally:
-            lib.oidnReleaseFilter(flt)
+        _check(lib, device)
+        if prefilter == "ACCURATE":
+            for name, guide in guides.items():  # in place: the guides are copies already
+                _run_filter(lib, device, {name: guide, "output": guide}, {})
+        images = {"color": np.ascontiguousarray(color, np.float32), **guides, "output": output}
+        flags = {"hdr": True, "cleanAux": prefilter != "FAST" and bool(guides)}
+        _run_filter(lib, device, images, flags)
     finally:
         lib.oidnReleaseDevice(device)
     return output
+
+
+def _run_filter(lib, device, images: dict[str, np.ndarray], flags: dict[str, bool]) -> None:
+    """One OIDN "RT" filter over (H, W, 3) float32 C-contiguous `images` by OIDN name (color,
+    albedo, normal, output), with boolean parameters `flags`, at Cycles' quality."""
+    flt = lib.oidnNewFilter(device, b"RT")
+    _check(lib, device)
+    try:
+        for name, buf in images.items():
+            h, w = buf.shape[:2]
+            lib.oidnSetSharedFilterImage(
+                flt, name.encode(), buf.ctypes.data, OIDN_FORMAT_FLOAT3, w, h, 0, 12, 12 * w
+            )
+        for name, value in flags.items():
+            lib.oidnSetFilterBool(flt, name.encode(), value)
+        lib.oidnSetFilterInt(flt, b"quality", OIDN_QUALITY_HIGH)
+        lib.oidnCommitFilter(flt)
+        lib.oidnExecuteFilter(flt)
+        _check(lib, device)
+    finally:
+        lib.oidnReleaseFilter(flt)

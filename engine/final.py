@@ -28,9 +28,11 @@ from ..kernel.distributed import frame_films as cluster_frame_films
 from ..kernel.film import noise_row_step
 from ..kernel.tiles import Crop, Tile, TileSummary, image_stats
 from . import distributed, memory
+from .denoise import DenoiserUnavailable
+from .denoise_frame import FrameDenoiser
 from .export import export_scene
 from .export.camera import border_crop
-from .properties import preview_settings, render_settings
+from .properties import preview_settings, render_settings, render_threads
 from .result import ResultWriter, film_layout, pass_channels
 from .throttle import Throttle
 
@@ -164,8 +166,10 @@ def _render_into(engine, depsgraph, results: ResultTiles, border, t0: float) -> 
     if pending is not None:  # rendered whole on the cluster: write its tiles
         results.origin = pending.origin
         transparent = scene.render.film_transparent
-        figures, cancelled = _write_frame(engine, pending, results, transparent)
+        denoiser = frame_denoiser(engine, scene, results)
+        figures, cancelled = _write_frame(engine, pending, results, transparent, denoiser)
         status.finish(figures, cancelled, time.perf_counter() - t0)
+        _denoise_stats(denoiser)
         return
     exported = export_scene(
         depsgraph,
@@ -188,7 +192,9 @@ def _render_into(engine, depsgraph, results: ResultTiles, border, t0: float) -> 
     results.origin = camera.crop[:2] if camera.crop is not None else (0, 0)
     transparent = scene.render.film_transparent
     layer = depsgraph.view_layer
-    layout, tile_size = film_layout(layer, transparent), scene.ember.tile_size
+    denoiser = frame_denoiser(engine, scene, results)
+    guides = denoiser is not None and denoiser.guides != "RGB"
+    layout, tile_size = film_layout(layer, transparent, guides), scene.ember.tile_size
     address = scene.ember.scheduler.strip() if not engine.is_preview else ""
     cluster = distributed.cluster_for(address) if address else None
     if cluster is not None and distributed.frames.submitting:
@@ -199,12 +205,61 @@ def _render_into(engine, depsgraph, results: ResultTiles, border, t0: float) -> 
         tiled = ClusterTiledRender(exported.scene, settings, tile_size, layout, cluster=cluster)
     else:
         tiled = TiledRender(exported.scene, settings, tile_size, layout)
-    memory.check(tiled, settings, pass_channels(layer), (results.width, results.height))
-    cancelled = _trace_tiles(engine, tiled, results, status, transparent)
+    channels = denoised_channels(pass_channels(layer), denoiser, tiled.tile_count)
+    memory.check(tiled, settings, channels, (results.width, results.height))
+    cancelled = _trace_tiles(engine, tiled, results, status, transparent, denoiser)
     status.finish(tiled.stats(), cancelled, time.perf_counter() - t0)
+    _denoise_stats(denoiser)
 
 
-def _write_frame(engine, pending, results: ResultTiles, transparent: bool) -> tuple[dict, bool]:
+def frame_denoiser(engine, scene, results: ResultTiles) -> FrameDenoiser | None:
+    """The denoiser of a final render with Denoise on (never of a thumbnail)."""
+    props = scene.ember
+    if engine.is_preview or not props.use_denoising:
+        return None
+    return FrameDenoiser(
+        results.width,
+        results.height,
+        results.origin,
+        props.denoising_input_passes,
+        props.denoising_prefilter,
+        render_threads(scene.render),
+    )
+
+
+def denoised_channels(channels: int, denoiser: FrameDenoiser | None, tiles: int) -> int:
+    """The float channels a frame pixel takes with the denoiser (the memory check's count):
+    its colour and guides (9), and with several tiles a copy of every pass (denoise_frame.py)."""
+    if denoiser is None:
+        return channels
+    return channels + 9 + (channels if tiles > 1 else 0)
+
+
+def _denoise_stats(denoiser: FrameDenoiser | None) -> None:
+    last_stats["denoised"] = denoiser is not None and denoiser.denoised
+    last_stats["denoise_seconds"] = denoiser.seconds if denoiser is not None else 0.0
+
+
+def _denoise(engine, denoiser: FrameDenoiser) -> bool:
+    """Run the denoiser; False, with one warning, when Open Image Denoise cannot be used."""
+    try:
+        return denoiser.run()
+    except DenoiserUnavailable as exc:
+        engine.warn_once(f"Ember: {exc}; the image is not denoised")
+        return False
+
+
+def _finish_denoising(engine, denoiser: FrameDenoiser, results: ResultTiles) -> None:
+    """Denoise a frame of several tiles, written raw, and write each tile again."""
+    if _denoise(engine, denoiser):
+        for crop, writer in denoiser.tiles:
+            with results.tile(crop) as result:
+                writer.push(result)
+
+
+def _write_frame(
+    engine, pending, results: ResultTiles, transparent: bool, denoiser: FrameDenoiser | None
+) -> tuple[dict, bool]:
     """Wait for a frame rendered whole on the cluster (Esc or Ctrl-C cancels its task), then
     write its tiles; (the image's figures, cancelled)."""
     try:
@@ -218,29 +273,58 @@ def _write_frame(engine, pending, results: ResultTiles, transparent: bool) -> tu
     for crop, film in cluster_frame_films(result):
         tile_scene = replace(pending.scene, camera=replace(pending.scene.camera, crop=crop))
         with results.tile(crop) as tile_result:
-            ResultWriter(engine, tile_result, tile_scene, transparent).write(film)
+            writer = ResultWriter(engine, tile_result, tile_scene, transparent)
+            writer.write(film)
+        if denoiser is not None:
+            denoiser.add(crop, writer, film)
         summaries.append(TileSummary.of_film(film))
+    if denoiser is not None:
+        _finish_denoising(engine, denoiser, results)
     return image_stats(summaries, results.width * results.height, len(summaries)), False
 
 
-def _trace_tiles(engine, tiled: TiledRender, results: ResultTiles, status, transparent) -> bool:
-    """Trace, write and merge each tile in turn; True when the render was cancelled."""
+def _trace_tiles(
+    engine,
+    tiled: TiledRender,
+    results: ResultTiles,
+    status: Status,
+    transparent: bool,
+    denoiser: FrameDenoiser | None,
+) -> bool:
+    """Trace, write and merge each tile in turn, then denoise a frame of several tiles; True
+    when the render was cancelled (then nothing is denoised)."""
     status.start_clock(tiled)
+    single = tiled.tile_count == 1
     for tile in tiled.tiles():
-        if _render_tile(engine, tile, results, status, transparent):
+        if _render_tile(engine, tile, results, status, transparent, denoiser, single):
             return True
+    if denoiser is not None and not single:
+        _finish_denoising(engine, denoiser, results)
     return False
 
 
-def _render_tile(engine, tile: Tile, results: ResultTiles, status, transparent: bool) -> bool:
+def _render_tile(
+    engine,
+    tile: Tile,
+    results: ResultTiles,
+    status: Status,
+    transparent: bool,
+    denoiser: FrameDenoiser | None,
+    single: bool,
+) -> bool:
     """One tile: its result, trace, final write, merge; True when the render was cancelled.
-    A function of its own, so its pass buffers are freed before the next tile's exist."""
+    A function of its own, so its pass buffers are freed before the next tile's exist (unless
+    the denoiser keeps them). A frame of one tile is denoised before its result ends."""
     with results.tile(tile.crop) as result:
         writer = ResultWriter(engine, result, tile.renderer.scene, transparent)
         cancelled = _trace(engine, tile, writer, status)
         t_write = time.perf_counter()
         writer.write(tile.film)
         status.write_seconds += time.perf_counter() - t_write
+        if denoiser is not None and not cancelled:
+            denoiser.add(tile.crop, writer, tile.film)
+            if single and _denoise(engine, denoiser):
+                writer.push()
     return cancelled
 
 

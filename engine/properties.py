@@ -61,6 +61,27 @@ PIXEL_FILTERS = (
     ),
 )
 
+# As Cycles' denoising_input_passes and denoising_prefilter (the same identifiers and defaults).
+DENOISING_INPUT_PASSES = (
+    ("RGB", "None", "Denoise the colour alone: fast to trace, blurs texture and fine edges"),
+    ("RGB_ALBEDO", "Albedo", "Guide the denoiser by the albedo of the first diffuse surface"),
+    (
+        "RGB_ALBEDO_NORMAL",
+        "Albedo and Normal",
+        "Guide the denoiser by the albedo and normal of the first diffuse surface: keeps the most",
+    ),
+)
+
+DENOISING_PREFILTERS = (
+    ("NONE", "None", "Trust the guides as noise-free: best when they have no noise"),
+    ("FAST", "Fast", "Let the denoiser expect noisy guides: quicker, a little less detail"),
+    (
+        "ACCURATE",
+        "Accurate",
+        "Denoise the guides first, then the image: the most detail, takes a little longer",
+    ),
+)
+
 HEURISTICS = (
     ("POWER", "Power", "Weights proportional to pdf to the power Beta (Veach's choice: 2)"),
     ("BALANCE", "Balance", "Weights proportional to each technique's pdf (Power, Beta = 1)"),
@@ -235,6 +256,27 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         min=8,
         max=8192,
     )
+    # Cycles' Render > Sampling > Denoise, with its default for final renders: on.
+    use_denoising: BoolProperty(
+        name="Denoise",
+        description=(
+            "Denoise the final render with Open Image Denoise. The Noise pass still describes "
+            "the raw image"
+        ),
+        default=True,
+    )
+    denoising_input_passes: EnumProperty(
+        name="Passes",
+        description="What guides the denoiser besides the noisy colour",
+        items=DENOISING_INPUT_PASSES,
+        default="RGB_ALBEDO_NORMAL",
+    )
+    denoising_prefilter: EnumProperty(
+        name="Prefilter",
+        description="How the noise of the guiding passes is handled",
+        items=DENOISING_PREFILTERS,
+        default="ACCURATE",
+    )
     scheduler: StringProperty(
         name="Scheduler",
         description=(
@@ -261,6 +303,14 @@ class EmberViewLayerSettings(bpy.types.PropertyGroup):
         name="Noise",
         description=(
             "Per-pixel standard error of Combined, in its units: where the image is still noisy"
+        ),
+        default=False,
+        update=_update_render_passes,
+    )
+    use_pass_denoising_data: BoolProperty(
+        name="Denoising Data",
+        description=(
+            "Denoising Albedo and Denoising Normal passes, for denoising in the compositor"
         ),
         default=False,
         update=_update_render_passes,

@@ -7,7 +7,9 @@ has row 0 at the bottom (rows are flipped while copying); pixels go in with
 Depth is Blender's Z pass: camera-space depth along the view axis (Cycles' camera_z_depth in
 kernel/camera/camera.h), 1e10 where the camera ray escaped (Cycles' background depth).
 Noise is the standard error of each pixel's Combined colour (Film.standard_error, in the same
-units as Combined, premultiplied like it with a transparent film).
+units as Combined, premultiplied like it with a transparent film), of the raw image also when
+Combined is denoised. Denoising Albedo and Denoising Normal are Cycles' passes of those names
+(kernel/denoising.py): the denoiser's guides, camera-space normals as Cycles writes them.
 Adding a pass is one row of PASSES: its Blender name, channels, kind, fill function and switch.
 The passes a view layer enables decide which accumulators the film keeps (`film_layout`), and
 every fill works in bands of rows, so writing a pass adds no full-size temporary.
@@ -126,6 +128,22 @@ def fill_noise(film: Film, ctx: PassContext, out: np.ndarray) -> None:
             np.sqrt(variance_of_mean(n, s, q), out=out[rows, :, c], casting="same_kind")
 
 
+def _denoising_data(view_layer) -> bool:
+    return use_pass_denoising(view_layer)  # defined below, with use_pass_noise
+
+
+def fill_denoising_albedo(film: Film, ctx: PassContext, out: np.ndarray) -> None:
+    """RGB: mean albedo at each path's first non-specular hit (0 where rays escaped)."""
+    for rows in row_bands(film.height):
+        out[rows] = film.denoising_albedo(rows)
+
+
+def fill_denoising_normal(film: Film, ctx: PassContext, out: np.ndarray) -> None:
+    """XYZ: mean camera-space normal there (x right, y up, z along the view, as Cycles')."""
+    for rows in row_bands(film.height):
+        out[rows] = film.denoising_normal(rows)
+
+
 # Rows per band of fill_noise: 32 rows of 1920 px make 0.5 MB float64 temporaries.
 BAND_ROWS = 32
 
@@ -135,6 +153,8 @@ PASSES: tuple[PassSpec, ...] = (
     PassSpec("Depth", "Z", "VALUE", fill_depth, lambda vl: vl.use_pass_z),
     PassSpec("Normal", "XYZ", "VECTOR", fill_normal, lambda vl: vl.use_pass_normal),
     PassSpec("Noise", "RGB", "COLOR", fill_noise, lambda vl: use_pass_noise(vl)),
+    PassSpec("Denoising Albedo", "RGB", "COLOR", fill_denoising_albedo, _denoising_data),
+    PassSpec("Denoising Normal", "XYZ", "VECTOR", fill_denoising_normal, _denoising_data),
 )
 
 
@@ -144,12 +164,20 @@ def use_pass_noise(view_layer) -> bool:
     return bool(settings is not None and settings.use_pass_noise)
 
 
-def film_layout(view_layer, transparent: bool) -> FilmLayout:
+def use_pass_denoising(view_layer) -> bool:
+    """view_layer.ember.use_pass_denoising_data (False on a layer without Ember's settings)."""
+    settings = getattr(view_layer, "ember", None)
+    return bool(settings is not None and settings.use_pass_denoising_data)
+
+
+def film_layout(view_layer, transparent: bool, guides: bool = False) -> FilmLayout:
     """The accumulators this view layer's passes read: alpha for a transparent film, depth and
     normals for their passes, every pixel's second moment for the Noise pass, else only the
-    rows the status line's noise estimate reads (a few percent of them). The kernel adds what
-    adaptive sampling needs."""
+    rows the status line's noise estimate reads (a few percent of them); the denoising features
+    for their passes or when the denoiser reads them (`guides`). The kernel adds what adaptive
+    sampling needs."""
     return FilmLayout(
+        denoising=guides or use_pass_denoising(view_layer),
         alpha=transparent,
         depth=bool(view_layer.use_pass_z),
         normal=bool(view_layer.use_pass_normal),
@@ -193,6 +221,29 @@ class ResultWriter:
                 buffer = np.full((rows, cols, len(spec.channels)), 0.0, np.float32)
                 self.targets.append((spec, render_pass, buffer))
         self.context = PassContext(scene, transparent)
+
+    def image(self, name: str) -> np.ndarray | None:
+        """The pass `name` as last written, (H, W, C) with row 0 at the top (a view of its
+        buffer: writing into it changes what `push` sends), or None if it is not written."""
+        for spec, _, buffer in self.targets:
+            if spec.name == name:
+                return buffer[::-1]
+        return None
+
+    def push(self, result=None) -> None:
+        """Send every pass's buffer as it is, to `result` (another RenderResult of the same
+        tile, begun after this writer's one ended) or to this writer's own."""
+        if result is not None:
+            layer = result.layers[0]
+            self.result = result
+            self.targets = [
+                (spec, layer.passes.find_by_name(spec.name, ""), buffer)
+                for spec, _, buffer in self.targets
+            ]
+        for _, render_pass, buffer in self.targets:
+            if render_pass is not None:
+                render_pass.rect.foreach_set(buffer.reshape(-1))
+        self.engine.update_result(self.result)
 
     def write(self, film: Film, progressive_only: bool = False) -> None:
         """Write every pass (or only the progressive ones), then show them."""

@@ -75,6 +75,26 @@ class EMBER_RENDER_PT_sampling(EmberPanel, bpy.types.Panel):
         col.prop(props, "sampling_pattern")
 
 
+class EMBER_RENDER_PT_sampling_denoise(EmberPanel, bpy.types.Panel):
+    """Final-render denoising, where Cycles has its Render > Sampling > Denoise panel."""
+
+    bl_label = "Denoise"
+    bl_parent_id = "EMBER_RENDER_PT_sampling"
+
+    def draw_header(self, context) -> None:
+        self.layout.prop(context.scene.ember, "use_denoising", text="")
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        props = context.scene.ember
+        col = layout.column()
+        col.active = props.use_denoising
+        col.prop(props, "denoising_input_passes", text="Passes")
+        sub = col.column()
+        sub.active = props.use_denoising and props.denoising_input_passes != "RGB"
+        sub.prop(props, "denoising_prefilter", text="Prefilter")
+
+
 class EMBER_RENDER_PT_light_paths(EmberPanel, bpy.types.Panel):
     bl_label = "Light Paths"
 
@@ -202,6 +222,7 @@ class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
         col.prop(view_layer, "use_pass_z")
         col.prop(view_layer, "use_pass_normal")
         col.prop(view_layer.ember, "use_pass_noise")
+        col.prop(view_layer.ember, "use_pass_denoising_data")
 
 
 class EMBER_WORLD_PT_settings(EmberPanel, bpy.types.Panel):
@@ -220,6 +241,7 @@ class EMBER_WORLD_PT_settings(EmberPanel, bpy.types.Panel):
 
 CLASSES = (
     EMBER_RENDER_PT_sampling,
+    EMBER_RENDER_PT_sampling_denoise,
     EMBER_RENDER_PT_light_paths,
     EMBER_RENDER_PT_light_paths_clamping,
     EMBER_RENDER_PT_light_paths_strategy,

@@ -12,6 +12,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 if not os.environ.get("BLENDER_USER_RESOURCES"):
@@ -61,3 +62,26 @@ def fresh_world_map_cache(tmp_path_factory):
     world_bake.cache_dir = lambda: folder
     yield folder
     world_bake.cache_dir = original
+
+
+@pytest.fixture
+def captured(monkeypatch) -> dict:
+    """After a render: 'film', the film Ember wrote last, and pass name -> (H, W, C) pixels of
+    Blender's RenderPass rects with row 0 at the TOP (flipped back from rect order)."""
+    out: dict = {}
+    from ember.engine import result as result_module
+
+    write = result_module.ResultWriter.write
+
+    def spy(self, film, progressive_only=False):
+        write(self, film, progressive_only)
+        if progressive_only:
+            return
+        out["film"] = film
+        for spec, render_pass, _ in self.targets:
+            flat = np.empty(len(render_pass.rect) * len(spec.channels), np.float32)
+            render_pass.rect.foreach_get(flat)
+            out[spec.name] = flat.reshape(film.height, film.width, len(spec.channels))[::-1]
+
+    monkeypatch.setattr(result_module.ResultWriter, "write", spy)
+    return out

@@ -23,33 +23,11 @@ import scenes_bpy  # noqa: E402
 from render_bpy import exr_channels, load_pixels, read_uncompressed_exr  # noqa: E402
 
 from ember.engine import final  # noqa: E402
-from ember.engine import result as result_module  # noqa: E402
 from ember.examples import cornell_box  # noqa: E402
 from ember.kernel import RenderSettings, render, scenes  # noqa: E402
 
 WORLD = np.array([0.3, 0.5, 0.7])
 ALBEDO = 0.5
-
-
-@pytest.fixture
-def captured(monkeypatch) -> dict:
-    """After a render: 'film', the film Ember wrote last, and pass name -> (H, W, C) pixels of
-    Blender's RenderPass rects with row 0 at the TOP (flipped back from rect order)."""
-    out: dict = {}
-    write = result_module.ResultWriter.write
-
-    def spy(self, film, progressive_only=False):
-        write(self, film, progressive_only)
-        if progressive_only:
-            return
-        out["film"] = film
-        for spec, render_pass, _ in self.targets:
-            flat = np.empty(len(render_pass.rect) * len(spec.channels), np.float32)
-            render_pass.rect.foreach_get(flat)
-            out[spec.name] = flat.reshape(film.height, film.width, len(spec.channels))[::-1]
-
-    monkeypatch.setattr(result_module.ResultWriter, "write", spy)
-    return out
 
 
 def assert_is_standard_error(noise: np.ndarray, film) -> None:
