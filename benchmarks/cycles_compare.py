@@ -64,7 +64,8 @@ def configure_cycles(
 
 def configure_ember(scene, spp: int, seed: int, threads: int, bounces: int = MAX_BOUNCES) -> None:
     """Ember's defaults (MIS power 2, Sobol, Russian roulette) with this spp, seed and thread
-    count, unbiased and filtered as Cycles is configured: box filter of width 1, no clamping."""
+    count, unbiased and filtered as Cycles is configured: box filter of width 1, no clamping,
+    no denoising."""
     if not hasattr(bpy.types.Scene, "ember"):
         ember.register()
     scene.render.engine = "EMBER"
@@ -73,6 +74,7 @@ def configure_ember(scene, spp: int, seed: int, threads: int, bounces: int = MAX
     e.max_bounces, e.time_limit = bounces, 0.0
     e.pixel_filter_type, e.filter_width = "BOX", 1.0
     e.clamp_direct = e.clamp_indirect = 0.0
+    e.use_denoising = False
     _common(scene, threads)  # Blender's render threads, which Ember and Cycles both use
 
 

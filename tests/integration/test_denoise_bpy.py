@@ -139,11 +139,13 @@ def test_without_open_image_denoise_one_warning_and_the_raw_image(
 
 
 def test_denoising_lowers_the_error_threefold_at_16_spp() -> None:
-    """Acceptance at a test's size: the Cornell box at 128 x 128 and 16 spp against a 512 spp
-    reference of independent samples whose own variance is subtracted (benchmarks/denoise.py
-    measures 256 x 256)."""
-    size = 128
-    ref = bench.reference(size, 512, cache=None)
+    """The acceptance figures, as benchmarks/denoise.py measures them but against a reference
+    of 128 independent samples a pixel (a 1024-sample one takes minutes): its own variance is
+    subtracted from the squared errors, which leaves their mean unbiased, and over 65536 pixels
+    the subtraction adds an error ~1% of the denoised image's relative MSE. At 128 x 128 the
+    denoiser gains less (2.8x: fewer pixels share each feature), hence the full size."""
+    size = 256
+    ref = bench.reference(size, 128, cache=None)
     figures = bench.measure(bench.noisy_film(size, SPP), ref)
     print(figures)
     assert figures.gain >= 3.0, figures

@@ -338,7 +338,10 @@ def test_ember_panels_draw_existing_properties(ember_engine) -> None:
     for panel_class in ui.CLASSES:
         assert panel_class.poll(context)
         # draw() only uses self.layout: call it on a stand-in (a Panel needs a window).
-        panel_class.draw(SimpleNamespace(layout=RecordingLayout(drawn)), context)
+        stand_in = SimpleNamespace(layout=RecordingLayout(drawn))
+        panel_class.draw(stand_in, context)
+        if hasattr(panel_class, "draw_header"):  # a checkbox in the panel's header
+            panel_class.draw_header(stand_in, context)
     names = set(properties.EmberSceneSettings.__annotations__)
     names |= set(properties.EmberViewLayerSettings.__annotations__)
     names |= set(properties.EmberWorldSettings.__annotations__)

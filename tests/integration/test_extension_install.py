@@ -4,7 +4,8 @@ Builds dist zips with tools/build_extension.py (`./ember build`; the embreex whe
 downloaded into wheels/ once), then in a fresh process with BLENDER_USER_RESOURCES at a
 temporary folder: package_install_files into the user_default repository with
 enable_on_install, the bundled embreex wheel's install folder first on sys.path (bpy's venv has
-its own embreex, which would hide a broken wheel), and a small scene rendered with the add-on.
+its own embreex, which would hide a broken wheel), and a small scene rendered with the add-on
+and denoised (the default) by the Open Image Denoise library the add-on finds in bpy.
 """
 
 from __future__ import annotations
@@ -61,6 +62,9 @@ INSTALL_AND_RENDER = textwrap.dedent(
     px = np.empty(16 * 16 * img.channels, np.float32)
     img.pixels.foreach_get(px)
     assert np.isfinite(px).all() and px.reshape(-1, img.channels)[:, :3].min() > 0, px.max()
+    # Denoise is on by default: Open Image Denoise was found from the installed add-on.
+    final = sys.modules["bl_ext.user_default.ember.engine.final"]
+    assert final.last_stats["denoised"], final.last_stats
     print("INSTALLED AND RENDERED", px.reshape(-1, img.channels)[:, :3].mean())
     """
 )

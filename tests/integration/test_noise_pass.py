@@ -158,6 +158,7 @@ def test_noise_reaches_the_compositor(ember_engine, captured, tmp_path) -> None:
 
 def test_multilayer_exr_holds_the_noise_pass(ember_engine, captured, tmp_path) -> None:
     scene = cornell_with_noise_pass(16, 8)
+    scene.ember.use_denoising = False  # Combined is compared with the kernel's raw mean too
     scene.view_layers.new("Second")  # Noise off there
     settings = scene.render.image_settings
     settings.media_type = "MULTI_LAYER_IMAGE"

@@ -28,6 +28,10 @@ def cornell(tile_size: int, samples: int = SPP):
     """The Cornell box at W x H with every pass and a transparent film (alpha kept)."""
     scene = cornell_box.build(resolution=(W, H), samples=samples)
     scene.ember.tile_size = tile_size
+    # The raw image: tiles must not change a pixel of it (a border's denoised image differs
+    # from the full frame's, whose denoiser sees beyond the border; test_denoise_bpy.py has
+    # the denoised tiles).
+    scene.ember.use_denoising = False
     scene.render.film_transparent = True
     layer = scene.view_layers[0]
     layer.use_pass_z = layer.use_pass_normal = True
