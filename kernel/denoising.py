@@ -39,7 +39,8 @@ class FeatureLobes:
     specular_albedo: np.ndarray  # (3, N) float64 albedo of the specular-like lobes
     diffuse_weight: np.ndarray  # (N,) sample weight of the diffuse-like lobes
     weight: np.ndarray  # (N,) sample weight of every lobe
-    normal: np.ndarray  # (3, N) sample-weighted sum of the lobes' shading normals
+    normal: np.ndarray  # (3, N) float32 mean of the lobes' shading normals by sample weight
+    # (0 where the weight is 0)
 
 
 def is_specular(bsdf) -> bool:
@@ -54,11 +55,11 @@ def feature_lobes(bsdf, si, sel) -> FeatureLobes:
     albedo's average (Cycles' sample_weight = |average(weight)|; a black lobe weighs 0, as a
     closure Cycles never allocates, so a pure emitter writes albedo and normal 0)."""
     albedo = select(si.albedo, sel)
-    zero = np.zeros_like(albedo)
+    zero = np.zeros(albedo.shape)
     weight = np.abs(albedo.mean(axis=0))
-    normal = select(si.ns, sel).astype(np.float64) * weight
+    normal = select(si.ns, sel) * (weight > 0)
     if is_specular(bsdf):
-        return FeatureLobes(zero, albedo, np.zeros_like(weight), weight, normal)
+        return FeatureLobes(zero, albedo, np.zeros(weight.shape), weight, normal)
     return FeatureLobes(albedo, zero, weight, weight, normal)
 
 
@@ -72,7 +73,7 @@ class Features:
         self.albedo = np.zeros((3, n))
         self.normal = np.zeros((3, n), F32)
         # Cycles' camera space: Blender's (x right, y up, looking down -z) with z flipped.
-        self.rotation = np.diag([1.0, 1.0, -1.0]) @ camera_from_world
+        self.rotation = (np.diag([1.0, 1.0, -1.0]) @ camera_from_world).astype(F32)
 
     def record(self, kinds_present, si) -> None:
         """Write the features of the hits whose path has none yet, or pass them through."""
@@ -88,10 +89,14 @@ class Features:
         item = select(si.item, sel)
         # Cycles: write unless 75% or more of the weight is specular-like (or there is none).
         write = (lobes.weight == 0) | (4 * lobes.diffuse_weight > lobes.weight)
-        done, through = item[write], item[~write]
-        normal = lobes.normal[:, write] / np.maximum(lobes.weight[write], 1e-30)
+        every = bool(write.all())  # the usual case: no lane passes through
+        done = item if every else item[write]
+        normal = lobes.normal if every else lobes.normal[:, write]
+        albedo = lobes.diffuse_albedo if every else lobes.diffuse_albedo[:, write]
         scatter(self.normal, done, (self.rotation @ normal).astype(F32))
-        scatter(self.albedo, done, gather(self.throughput, done) * lobes.diffuse_albedo[:, write])
+        scatter(self.albedo, done, gather(self.throughput, done) * albedo)
         self.pending[done] = False
-        scatter(self.throughput, through, gather(self.throughput, through) *
-                lobes.specular_albedo[:, ~write])  # fmt: skip
+        if not every:
+            through = item[~write]
+            passed = gather(self.throughput, through) * lobes.specular_albedo[:, ~write]
+            scatter(self.throughput, through, passed)
