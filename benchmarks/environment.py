@@ -10,7 +10,9 @@ Environment Texture the way a render does: the export reads the pixels (Blender 
 on first access, engine/export/images.py copies them out), and the kernel builds the sampling
 distribution (environment.EnvironmentEmitter). Time and peak RSS growth (VmHWM after resetting
 it, as benchmarks/memory.py measures) are reported for the whole load, and for Ember's share
-alone with the image already decoded by Blender (as after a look at it in the node editor).
+alone with the image already decoded and its pixels read once by Blender (as after a look at
+it in the image editor). The file is tagged Linear Rec.709, as Blender tags float images opened
+in its UI.
 
 Sampling: a diffuse plane under a sun-dominated sky (the report gives the sun's share of the
 irradiance), lit by next-event estimation only, with directions drawn by importance
@@ -73,7 +75,11 @@ def load_child(path: str, preloaded: bool) -> dict:
     ember.register()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
-    image = bpy.data.images.load(path)  # the colour space Blender gives the file is kept
+    image = bpy.data.images.load(path)
+    # What HDRIs are tagged as (Blender's default for float images opened in its UI). Left at
+    # the "sRGB" a script's load gives, Blender's own Image.pixels read of an 8K float image
+    # takes ~5 s instead of ~0.2 s (measured here): a Blender cost, not Ember's.
+    image.colorspace_settings.name = "Linear Rec.709"
     world = bpy.data.worlds.new("World")
     scene.world = world
     nodes = world.node_tree.nodes
@@ -81,7 +87,12 @@ def load_child(path: str, preloaded: bool) -> dict:
     env.image = image
     world.node_tree.links.new(env.outputs["Color"], nodes["Background"].inputs["Color"])
     if preloaded:
-        image.pixels[0]  # Blender decodes the file now, before the measurement
+        # Blender decodes the file, and on the first read of its pixels converts them to its
+        # working space (~5 s for 8K here, once): both before the measurement.
+        w, h = image.size
+        throwaway = np.empty(w * h * image.channels, np.float32)
+        image.pixels.foreach_get(throwaway)
+        del throwaway
     out: dict = {}
 
     def load() -> None:

@@ -25,6 +25,9 @@ direction that carries light.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 INTERPOLATIONS = ("closest", "linear", "cubic")
@@ -115,23 +118,32 @@ def clean_texels(pixels: np.ndarray, encode=None) -> np.ndarray:
 
 
 def _clean_into(out: np.ndarray, pixels: np.ndarray, encode) -> np.ndarray | None:
-    """clean_texels into `out`; None if `out` is float16 and a value exceeds its range."""
-    channels = pixels.shape[2]
-    for r0 in range(0, pixels.shape[0], STRIP_ROWS):
-        strip = pixels[r0 : r0 + STRIP_ROWS]
-        rgb = strip[..., :3] if channels >= 3 else np.repeat(strip[..., :1], 3, axis=2)
-        rgb = np.fmax(rgb, np.float32(0.0), dtype=np.float32)  # NaN and negatives -> 0
-        limit = HALF_MAX if out.dtype == np.float16 else FLOAT32_MAX
-        if (rgb > limit).any():  # one test for the rare cases: infinities, or beyond float16
-            rgb[rgb > FLOAT32_MAX] = 0.0
-            if out.dtype == np.float16 and (rgb > HALF_MAX).any():
-                return None
-        if encode is not None:
-            # Encoded from the stored precision: for float16 that is a table lookup (encode
-            # functions take float16 that way), and the result rounds to the same texels.
-            rgb = encode(rgb.astype(out.dtype))
-        out[r0 : r0 + STRIP_ROWS] = rgb
-    return out
+    """clean_texels into `out`; None if `out` is float16 and a value exceeds its range. Strips
+    are cleaned on every core at once (numpy releases Python's lock in these loops)."""
+    starts = range(0, pixels.shape[0], STRIP_ROWS)
+    if len(starts) == 1:
+        return out if _clean_strip(out, pixels, encode, 0) else None
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        fits = list(pool.map(lambda r0: _clean_strip(out, pixels, encode, r0), starts))
+    return out if all(fits) else None
+
+
+def _clean_strip(out: np.ndarray, pixels: np.ndarray, encode, r0: int) -> bool:
+    """Clean rows [r0, r0 + STRIP_ROWS) into `out`; False if they do not fit its type."""
+    strip = pixels[r0 : r0 + STRIP_ROWS]
+    rgb = strip[..., :3] if pixels.shape[2] >= 3 else np.repeat(strip[..., :1], 3, axis=2)
+    rgb = np.fmax(rgb, np.float32(0.0), dtype=np.float32)  # NaN and negatives -> 0
+    limit = HALF_MAX if out.dtype == np.float16 else FLOAT32_MAX
+    if (rgb > limit).any():  # one test for the rare cases: infinities, or beyond float16
+        rgb[rgb > FLOAT32_MAX] = 0.0
+        if out.dtype == np.float16 and (rgb > HALF_MAX).any():
+            return False
+    if encode is not None:
+        # Encoded from the stored precision: for float16 that is a table lookup (encode
+        # functions take float16 that way), and the result rounds to the same texels.
+        rgb = encode(rgb.astype(out.dtype))
+    out[r0 : r0 + STRIP_ROWS] = rgb
+    return True
 
 
 def lookup(
