@@ -27,6 +27,9 @@ class Film:
         self.depth_count = np.zeros(n)
         self.normal_sum = np.zeros((n, 3))
         self.cost_sum = np.zeros(n)  # rays cast, filled when splat is given costs
+        # Alpha taken by holdouts (part of 1 - alpha_sum / count): a transparent film removes
+        # the world radiance from camera escapes only (engine/result.py).
+        self.holdout_sum = np.zeros(n)
         # Every figure a caller may read exists before the first sample: a render stopped
         # before its first batch finished reads zeros, not a KeyError.
         self.stats = {
@@ -50,9 +53,11 @@ class Film:
         depth: np.ndarray,
         normal: np.ndarray,
         cost: np.ndarray | None = None,
+        holdout: np.ndarray | None = None,
     ) -> None:
         """Add one sample per entry: pixel (N,) int, radiance (N, 3), alpha (N,),
-        depth (N,) (inf where the camera ray missed), normal (N, 3)."""
+        depth (N,) (inf where the camera ray missed), normal (N, 3), and optionally the rays
+        each cast (N,) and the alpha holdouts took (N,)."""
         if pixel.size == 0:
             return
         # Accumulate over the pixels this batch touches only, not the whole film: a batch covers
@@ -80,6 +85,8 @@ class Film:
         ]
         if cost is not None:
             increments.append((self.cost_sum, np.bincount(local, cost, n)))
+        if holdout is not None:
+            increments.append((self.holdout_sum, np.bincount(local, holdout, n)))
         # All or nothing: under bpy a Ctrl-C raises KeyboardInterrupt between any two bytecodes,
         # and a batch half added (sums without counts) biased the partial image the render keeps
         # (measured 9 sigma bright; tests/integration/test_engine_cancel.py).

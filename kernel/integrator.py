@@ -22,13 +22,14 @@ import numpy as np
 
 from . import bsdf as bsdf_layer
 from . import sampler as samples
+from . import surface
 from .camera import camera_depth
 from .geometry import SHADOW_SHORTEN, spawn
 from .lights import DISTANT
 from .mis import mis_weight
 from .prepare import PreparedScene
 from .sampler import unit_f32
-from .state import PathState, SurfaceInteraction
+from .state import THROUGH, PathState, SurfaceInteraction
 from .vec import ALL, F32, dot, gather, max3, normalize, scatter, scatter_add, select
 
 # Largest sample value kept: squares up to 1e200 summed over 1e100 samples stay finite (film.py).
@@ -51,6 +52,7 @@ class BatchResult:
     cost: np.ndarray  # (N,) rays each path cast: what a sample of its pixel costs
     rays: dict
     rejected: int
+    holdout: np.ndarray | None = None  # (N,) alpha taken by holdouts (None: the scene has none)
 
 
 class Outputs:
@@ -59,9 +61,13 @@ class Outputs:
     cost (rays each item cast) is kept only when asked for (adaptive sampling weighs pixels by
     it); the ray counts per kind always."""
 
-    def __init__(self, n: int, track_cost: bool) -> None:
+    def __init__(self, n: int, track_cost: bool, holdout: bool = False) -> None:
         self.radiance = np.zeros((3, n))
-        self.alpha = np.zeros(n)
+        # 1 minus what camera paths see through: escapes (weighted by the throughput straight
+        # passes leave) and holdouts; `holdout` keeps the latter apart (the engine's
+        # transparent film removes the world from escapes only).
+        self.alpha = np.ones(n)
+        self.holdout = np.zeros(n) if holdout else None
         self.depth = np.full(n, np.inf)
         self.normal = np.zeros((3, n), F32)
         self.cost = np.zeros(n) if track_cost else None
@@ -82,7 +88,7 @@ def trace_batch(
 ) -> BatchResult:
     """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data."""
     n = pixel.shape[0]
-    out = Outputs(n, track_cost)
+    out = Outputs(n, track_cost, ps.has_holdout)
     lanes = min(n, LANES)
     seeds = ps.sampler.pixel_seeds(pixel)
     rev = ps.sampler.reversed_samples(sample)
@@ -103,8 +109,9 @@ def trace_batch(
     if rejected:
         radiance[:, ~finite] = 0.0
     return BatchResult(
-        pixel, sample, radiance.T, out.alpha, out.depth, out.normal.T, out.cost, out.rays, rejected
-    )
+        pixel, sample, radiance.T, out.alpha, out.depth, out.normal.T, out.cost, out.rays, rejected,
+        out.holdout,
+    )  # fmt: skip
 
 
 def camera_paths(ps, pixel, seeds, rev, start: int, k: int, out: Outputs) -> PathState:
@@ -118,7 +125,7 @@ def camera_paths(ps, pixel, seeds, rev, start: int, k: int, out: Outputs) -> Pat
     z = np.zeros
     return PathState(
         o, d, tmax, z((3, k), F32), z(k, F32), np.ones(k, bool), np.ones((3, k)), items,
-        z(k, np.int64), seed, rv,
+        z(k, np.int64), seed, rv, z(k, np.int64),
     )  # fmt: skip
 
 
@@ -128,48 +135,59 @@ def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
     out.count("bounce", paths.item[bounced])
     prim, t, b1, b2 = ps.accel.intersect(paths.o, paths.d, paths.tmax)
     hit = prim >= 0
-    camera = ~bounced
-    if camera.any():
-        out.alpha[paths.item[camera]] = hit[camera]
-    add_light_hits(ps, paths, np.where(hit, t, paths.tmax), out)
-    add_escaped(ps, paths, np.flatnonzero(~hit), out)
+    travelled = surface.travelled(paths) if ps.has_transparency else None
+    add_light_hits(ps, paths, np.where(hit, t, paths.tmax), out, travelled)
+    missed = np.flatnonzero(~hit)
+    add_escaped(ps, paths, missed, out)
     si = surface_interaction(ps, paths, np.flatnonzero(hit), prim, t, b1, b2)
     record_first_hit(ps, si, out)
-    add_surface_emission(ps, paths, si, out)
-    si = russian_roulette(ps, si)
+    add_surface_emission(ps, paths, si, out, travelled)
+    surface.add_holdouts(ps, si, out)
+    si, pass_only = russian_roulette(ps, si)
+    shading = surface.shading_of(ps, si)
     if ps.do_nee:
-        next_event(ps, si, out)
-    return sample_bsdf(ps, si)
+        next_event(ps, si, out, shading, pass_only)
+    return sample_bsdf(ps, paths, si, shading, pass_only)
 
 
-def add_light_hits(ps: PreparedScene, paths: PathState, t_surface, out: Outputs) -> None:
+def add_light_hits(ps: PreparedScene, paths: PathState, t_surface, out: Outputs,
+                   travelled=None) -> None:  # fmt: skip
     """Lights a ray passes before the surface it hits: Blender's area lights (a BVH of their
     triangles, one-sided) and point/spot lights of radius > 0 (spheres and disks). They do not
-    stop the ray, as in Cycles."""
-    camera = paths.depth == 0
+    stop the ray, as in Cycles. `travelled`: how far rays continuing straight passes are from
+    the vertex whose MIS state they carry (surface.travelled; None: no transparency)."""
+    camera = surface.is_camera_path(paths.counts)
     if ps.light_accel is not None:
-        _area_light_hits(ps, paths, t_surface, camera, out)
+        _area_light_hits(ps, paths, t_surface, camera, out, travelled)
     if ps.areal_points.size:
         for is_camera in (True, False):
             lanes = np.flatnonzero(camera == is_camera)
             if lanes.size == 0:
                 continue
             o, d = gather(paths.o, lanes), gather(paths.d, lanes)
-            hit, k, le, pdf = ps.lights.points.intersect(o, d, t_surface[lanes], is_camera)
+            tmax = t_surface[lanes]
+            if travelled is None or is_camera:
+                hit, k, le, pdf = ps.lights.points.intersect(o, d, tmax, is_camera)
+            else:
+                hit, k, le, pdf = ps.lights.points.intersect(
+                    o, d, tmax, is_camera, gather(paths.prev_p, lanes), travelled[lanes]
+                )
             lanes = lanes[hit]
             w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
             out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w)
 
 
-def _area_light_hits(ps, paths, t_surface, camera, out) -> None:
+def _area_light_hits(ps, paths, t_surface, camera, out, travelled) -> None:
     # Bounce rays look for area lights from the surface point itself, not the spawned origin:
     # the light BVH holds no surface to self-intersect, and the spawn offset put the origin
     # above a light hovering closer than it (BSDF sampling never found a light 1e-6 m over a
-    # 12 m floor).
-    origin = np.where(camera, paths.o, paths.prev_p)
+    # 12 m floor). Rays continuing straight passes start at the pass: lights before it were
+    # found by the ray before.
+    from_origin = camera if travelled is None else camera | ((paths.counts & THROUGH) != 0)
+    origin = np.where(from_origin, paths.o, paths.prev_p)
     to_o = paths.o - paths.prev_p
     with np.errstate(over="ignore"):  # a camera beyond float32 range: its rays miss anyway
-        lengthen = np.where(camera, 0, np.sqrt(dot(to_o, to_o)))
+        lengthen = np.where(from_origin, 0, np.sqrt(dot(to_o, to_o)))
     out.count("light_geometry", paths.item)
     lprim, lt, _, _ = ps.light_accel.intersect(origin, paths.d, t_surface + lengthen)
     lanes = np.flatnonzero(lprim >= 0)
@@ -178,7 +196,8 @@ def _area_light_hits(ps, paths, t_surface, camera, out) -> None:
     lp = lprim[lanes]
     cos_l = -dot(gather(ps.light_tris.ng, lp), gather(paths.d, lanes))
     entry = ps.entry_of_light_prim[lp]
-    pdf = ps.lights.triangles.pdf(entry, gather(paths.prev_p, lanes), lt[lanes], cos_l)
+    dist = lt[lanes] if travelled is None else lt[lanes] + travelled[lanes]
+    pdf = ps.lights.triangles.pdf(entry, gather(paths.prev_p, lanes), dist, cos_l)
     # One-sided: light leaves the right-hand normal's side only. Blender lights are hidden from
     # camera rays unless visible_camera is on.
     visible = (cos_l > 0) & (~camera[lanes] | ps.light_camera_visible[lp])
@@ -188,8 +207,16 @@ def _area_light_hits(ps, paths, t_surface, camera, out) -> None:
 
 
 def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Outputs) -> None:
-    """World and soft-sun radiance for rays that leave the scene (each light its own MIS)."""
-    if lanes.size == 0 or not (ps.world.present or ps.soft_suns.size):
+    """World and soft-sun radiance for rays that leave the scene (each light its own MIS);
+    camera paths that escape leave the pixel's alpha by their throughput (1 for a camera ray
+    that meets nothing)."""
+    if lanes.size == 0:
+        return
+    camera = surface.is_camera_path(paths.counts[lanes])
+    if camera.any():
+        through = lanes[camera]
+        out.alpha[paths.item[through]] -= gather(paths.beta, through).mean(axis=0)
+    if not (ps.world.present or ps.soft_suns.size):
         return
     d = gather(paths.d, lanes)
     le = np.zeros((3, lanes.size))
@@ -197,7 +224,6 @@ def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Out
     if ps.world.present:
         pdf = np.full(lanes.size, F32(ps.world.pdf()))
         le += ps.world.radiance * emission_weight(ps, prev_pdf, prev_delta, pdf)
-    camera = paths.depth[lanes] == 0
     suns = ps.lights.suns
     for s in ps.soft_suns:
         inside, pdf = suns.escaped(s, d)
@@ -231,22 +257,29 @@ def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1,
     p0, e1, e2, ng = g[0:3], g[3:6], g[6:9], g[9:12]
     p = p0 + b1 * e1 + b2 * e2
     wo = -select(paths.d, lanes)
-    ng = np.where(dot(ng, wo) < 0, -ng, ng)  # face the outgoing side: surfaces are two-sided
+    front = dot(ng, wo) >= 0  # Blender's front face: the right-hand normal's side
+    ng = np.where(front, ng, -ng)  # face the outgoing side: surfaces are two-sided
     ns = ng if ps.normals is None else _shading_normal(ps, prim, b1, b2, ng)
     mat = gather(ps.material, prim)
-    path_data = (select(a, lanes) for a in (paths.item, paths.depth, paths.seed, paths.rev))
+    path_data = (select(a, lanes) for a in (paths.item, paths.depth, paths.seed, paths.rev,
+                                             paths.counts))  # fmt: skip
+    tangent = None if ps.tangents is None else _interpolate(ps.tangents, prim, b1, b2)
     return SurfaceInteraction(
         np.arange(paths.size) if lanes is ALL else lanes, *path_data,
         select(paths.beta, lanes), p, ng, ns, wo, g[12], prim, t, mat,
-        gather(ps.kind, mat), gather(ps.albedo, mat),
+        gather(ps.kind, mat), gather(ps.albedo, mat), front, tangent,
     )  # fmt: skip
+
+
+def _interpolate(table, prim, b1, b2):
+    """Barycentric mix of a per-corner (9, T) table's three (3,) vectors at the hits."""
+    c = gather(table, prim)
+    return (1 - b1 - b2) * c[0:3] + b1 * c[3:6] + b2 * c[6:9]
 
 
 def _shading_normal(ps, prim, b1, b2, ng):
     """Interpolated corner normal flipped to ng's side, or ng itself where it degenerates."""
-    cn = gather(ps.normals, prim)
-    b0 = 1 - b1 - b2
-    ns, length = normalize(b0 * cn[0:3] + b1 * cn[3:6] + b2 * cn[6:9])
+    ns, length = normalize(_interpolate(ps.normals, prim, b1, b2))
     ns = np.where(length > 1e-12, ns, ng)
     return np.where(dot(ns, ng) < 0, -ns, ns)
 
@@ -261,7 +294,8 @@ def record_first_hit(ps: PreparedScene, si: SurfaceInteraction, out: Outputs) ->
     scatter(out.normal, item, gather(si.ns, first))
 
 
-def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs) -> None:
+def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
+                         travelled=None) -> None:  # fmt: skip
     """Emission of mesh emitters a ray hits (two-sided), MIS-weighted against NEE."""
     if not ps.has_mesh_emitters or si.size == 0:
         return
@@ -271,23 +305,31 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs) 
         return
     lanes = si.lane[sel]
     cos_o = dot(gather(si.ng, sel), gather(si.wo, sel))
-    pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), si.t[sel], cos_o)
+    dist = si.t[sel] if travelled is None else si.t[sel] + travelled[lanes]
+    pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), dist, cos_o)
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
     le = gather(ps.emission, si.mat[sel])
     out.add(si.item[sel], gather(si.beta, sel) * le * w)
 
 
-def russian_roulette(ps: PreparedScene, si: SurfaceInteraction) -> SurfaceInteraction:
-    """The interactions whose paths go on past this vertex: those within the bounce limit
-    (beyond it a vertex only collects emission; Cycles counts bounces the same way), at a
-    surface that reflects, that survive Russian roulette. Roulette (PBRT 4e section 14.1.6),
-    from vertex rr_min_depth on, before the vertex is shaded as in Cycles (path_state.h):
-    survive with q = min(1, max(beta)) (PBRT's rule) or min(1, sqrt(max(beta))) (Cycles'),
-    the survivors' throughput divided by q."""
+def russian_roulette(ps: PreparedScene, si: SurfaceInteraction):
+    """(si, pass_only): the interactions whose paths go on past this vertex: those within the
+    bounce limits (beyond them a vertex only collects emission, or passes straight through
+    its transparency: `pass_only`, None without transparency; Cycles counts bounces the same
+    way, surface.py), at a surface that reflects, that survive Russian roulette. Roulette (PBRT
+    4e section 14.1.6), from vertex rr_min_depth on, before the vertex is shaded as in Cycles
+    (path_state.h): survive with q = min(1, max(beta)) (PBRT's rule) or min(1, sqrt(max(beta)))
+    (Cycles'), the survivors' throughput divided by q."""
     st = ps.settings
-    # Within the bounce limit, and not at a black surface (an emitter of albedo 0, say): its
-    # NEE and BSDF sample would be 0.
-    go_on = (si.depth < st.max_bounces + 1) & (max3(si.albedo) > 0)
+    # Within the limits, and not at a black surface (an emitter of albedo 0, say): its NEE and
+    # BSDF sample would be 0.
+    within = ps.within_limits(si.counts)
+    go_on = within & (max3(si.albedo) > 0)
+    pass_only = None
+    if ps.has_transparency:
+        pass_only = ~within & gather(ps.transparent_material, si.mat)
+        pass_only &= (si.counts & surface.TERMINATE) == 0
+        go_on |= pass_only
     if st.russian_roulette:
         judged = np.flatnonzero(go_on & (si.depth >= st.rr_min_depth))
         if judged.size:
@@ -300,13 +342,18 @@ def russian_roulette(ps: PreparedScene, si: SurfaceInteraction) -> SurfaceIntera
             # own array when every lane hit).
             scatter(si.beta, judged, gather(si.beta, judged) / np.where(survive, q, 1.0))
             go_on[judged] = survive
-    return si if go_on.all() else si.take(np.flatnonzero(go_on))
+    if go_on.all():
+        return si, pass_only
+    keep = np.flatnonzero(go_on)
+    return si.take(keep), None if pass_only is None else pass_only[keep]
 
 
-def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs) -> None:
+def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=None,
+               pass_only=None) -> None:  # fmt: skip
     """Light sampling at every vertex whose BSDF is not a delta, with one shadow-ray query.
     Every lane is computed (a lane that cannot use its sample contributes 0 and its shadow ray
-    has tmax -1, which Embree skips): cheaper than gathering the usable ones."""
+    has tmax -1, which Embree skips): cheaper than gathering the usable ones. Shadow rays pass
+    transparent surfaces where the scene has them (surface.shadow_transmittance)."""
     if si.size == 0:
         return
     lights = ps.lights
@@ -316,14 +363,22 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs) -> None:
     ls = lights.sample(si.p, unit_f32(bits[samples.LIGHT_POINT]), pick)
     f = np.zeros((3, si.size))
     pdf_bsdf = np.zeros(si.size, F32)
-    for bsdf, sel in bsdf_layer.by_kind(ps.kinds_present, si):
+    for bsdf, sel in bsdf_layer.by_kind(ps.kinds_present, si, shading):
         if not bsdf.is_delta:
-            wi = select(ls.wi, sel)
-            scatter(f, sel, bsdf.eval(si, sel, wi))
-            pdf_bsdf[sel] = bsdf.pdf(si, sel, wi)
+            f_sel, pdf_sel = bsdf.eval_pdf(si, sel, select(ls.wi, sel))
+            scatter(f, sel, f_sel)
+            pdf_bsdf[sel] = pdf_sel
+    if pass_only is not None:
+        f[:, pass_only] = 0
     usable = ls.valid & (max3(f) > 0)
     out.count("shadow", si.item[usable])
-    unblocked = usable & shadow_rays_clear(ps, si, ls, usable)
+    if ps.has_transparency:
+        origin, direction, tmax = shadow_rays(ps, si, ls, usable)
+        through = surface.shadow_transmittance(ps, origin, direction, tmax, si.counts, usable)
+        f = f * through
+        unblocked = usable & (max3(through) > 0)
+    else:
+        unblocked = usable & shadow_rays_clear(ps, si, ls, usable)
     w = np.where(unblocked, 1 / ls.pdf, 0).astype(F32)
     if ps.settings.strategy == "mis":
         w *= np.where(ls.is_delta, F32(1), mis_weight(ls.pdf, pdf_bsdf, ps.mis_power))
@@ -333,6 +388,11 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs) -> None:
 def shadow_rays_clear(ps: PreparedScene, si, ls, usable: np.ndarray) -> np.ndarray:
     """(N,) bool: the light samples' shadow rays reach their light (rays of unusable samples
     are not traced)."""
+    return ~ps.accel.occluded(*shadow_rays(ps, si, ls, usable))
+
+
+def shadow_rays(ps: PreparedScene, si, ls, usable: np.ndarray):
+    """(origin, direction, tmax) of the light samples' shadow rays (tmax -1 where unusable)."""
     origin = spawn(si.p, si.ng, si.offset, ls.wi)
     # Aim from the spawned origin at the light point itself (pbrt-v4 SpawnRayTo): a ray parallel
     # to wi from the offset origin meets the emitter's plane up to offset / cos_l early, so a
@@ -342,34 +402,60 @@ def shadow_rays_clear(ps: PreparedScene, si, ls, usable: np.ndarray) -> np.ndarr
     direction, length = normalize(to_light)
     tmax = np.where(finite, length * (1 - SHADOW_SHORTEN) - ls.target_offset, DISTANT)
     tmax = np.where(usable, np.maximum(tmax, 0), -1)
-    return ~ps.accel.occluded(origin, direction, tmax)
+    return origin, direction, tmax
 
 
-def sample_bsdf(ps: PreparedScene, si: SurfaceInteraction) -> PathState:
-    """Next direction of every interaction through its BSDF: the paths of the next bounce."""
+def sample_bsdf(ps: PreparedScene, paths: PathState, si: SurfaceInteraction, shading=None,
+                pass_only=None) -> PathState:  # fmt: skip
+    """Next direction of every interaction through its BSDF: the paths of the next bounce.
+    Straight passes through transparent surfaces keep the MIS state of the vertex before."""
     if si.size == 0:
         return PathState.empty()
     set_id = samples.bounce_set(si.depth, samples.BSDF)
-    u = ps.sampler.draw(si.seed, si.rev, set_id, 2)
+    u = ps.sampler.draw(si.seed, si.rev, set_id, 2 if ps.closures is None else 3)
     wi = np.empty((3, si.size), F32)
     weight = np.empty((3, si.size))
     pdf = np.empty(si.size, F32)
     delta = np.zeros(si.size, bool)
-    for bsdf, sel in bsdf_layer.by_kind(ps.kinds_present, si):
+    label = np.empty(si.size, np.int8)
+    for bsdf, sel in bsdf_layer.by_kind(ps.kinds_present, si, shading):
         s = bsdf.sample(si, sel, select(u, sel))
         scatter(wi, sel, s.wi)
         scatter(weight, sel, s.weight)
-        pdf[sel], delta[sel] = s.pdf, s.is_delta
+        pdf[sel], delta[sel], label[sel] = s.pdf, s.is_delta, s.label
+    if pass_only is not None and pass_only.any():
+        lanes = np.flatnonzero(pass_only)
+        wi_pass, w_pass = surface.pass_through(si, shading, lanes)
+        scatter(wi, lanes, wi_pass)
+        scatter(weight, lanes, w_pass)
+        pdf[lanes], delta[lanes], label[lanes] = 0, True, surface.LABEL_TRANSPARENT
     beta = si.beta * weight
     alive = max3(beta) > 0
     if not alive.all():  # a sample under the geometric surface, or a black BSDF
         keep = np.flatnonzero(alive)
-        si, pdf, delta = si.take(keep), pdf[keep], delta[keep]
+        si, pdf, delta, label = si.take(keep), pdf[keep], delta[keep], label[keep]
         wi, beta = gather(wi, keep), gather(beta, keep)
     wi, _ = normalize(wi)
     origin = spawn(si.p, si.ng, si.offset, wi)
+    prev_p = si.p
+    if ps.has_transparency:
+        prev_p, pdf, delta = _keep_mis_state(paths, si, label, prev_p, pdf, delta)
     n = si.size
     return PathState(
-        origin, wi, np.full(n, DISTANT, F32), si.p, pdf, delta, beta, si.item, si.depth + 1,
-        si.seed, si.rev,
+        origin, wi, np.full(n, DISTANT, F32), prev_p, pdf, delta, beta, si.item, si.depth + 1,
+        si.seed, si.rev, surface.next_counts(ps.settings, si.counts, label),
     )  # fmt: skip
+
+
+def _keep_mis_state(paths: PathState, si, label, prev_p, pdf, delta):
+    """Straight passes carry on the MIS state (vertex, pdf, delta flag) of the ray they
+    continue: the pass scatters nothing (Cycles keeps the previous ray's MIS data)."""
+    passes = np.flatnonzero(label == surface.LABEL_TRANSPARENT)
+    if passes.size == 0:
+        return prev_p, pdf, delta
+    lanes = si.lane[passes]
+    prev_p = prev_p.copy()
+    scatter(prev_p, passes, gather(paths.prev_p, lanes))
+    pdf, delta = pdf.copy(), delta.copy()
+    pdf[passes], delta[passes] = paths.prev_pdf[lanes], paths.prev_delta[lanes]
+    return prev_p, pdf, delta

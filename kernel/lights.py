@@ -267,10 +267,12 @@ class PointEmitters:
         ok = (d > 0) & (pdf > 0) & np.isfinite(pdf) & (le.max(axis=0) > 0)
         out.put(sel, wi, dist, le, pdf, ok, is_delta=r == 0)
 
-    def intersect(self, o, d, tmax, camera: bool):
+    def intersect(self, o, d, tmax, camera: bool, pdf_from=None, travelled=None):
         """For rays (3, N) from o along unit d up to tmax: (light, t, le, pdf) of the first light
         of radius > 0 each ray meets, light -1 where none; pdf is the NEE pdf of that direction
-        from o (incl. selection). Cycles also tests every such light per ray (lights_intersect)."""
+        from o (incl. selection), or from the points pdf_from (3, N) `travelled` (N,) back along
+        the rays (rays continuing straight passes through transparent surfaces). Cycles also
+        tests every such light per ray (lights_intersect)."""
         n = o.shape[1]
         best, t_best = np.full(n, -1), np.array(tmax, F32)
         for k in self.areal:
@@ -284,7 +286,10 @@ class PointEmitters:
         hit = np.flatnonzero(best >= 0)
         k = best[hit]
         le = gather(self.emission, k) * self.spot(k, -d[:, hit])
-        return hit, k, le, self.pdf_of_direction(k, o[:, hit], d[:, hit], t_best[hit])
+        if pdf_from is None:
+            return hit, k, le, self.pdf_of_direction(k, o[:, hit], d[:, hit], t_best[hit])
+        t_from = t_best[hit] + travelled[hit]
+        return hit, k, le, self.pdf_of_direction(k, pdf_from[:, hit], d[:, hit], t_from)
 
     def pdf_of_direction(self, k, o, d, t) -> np.ndarray:
         """NEE pdf (incl. selection) of direction d from o reaching light k at distance t."""

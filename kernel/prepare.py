@@ -20,11 +20,13 @@ import numpy as np
 
 from .accel import Accel
 from .camera import generate_rays
+from .closures import ClosureTable
 from .geometry import Triangles, scene_bounds, unit_scale
 from .lights import LightSampler, PointEmitters, SunEmitters, TriangleEmitters, WorldEmitter
 from .sampler import Sampler
-from .scene import MATERIAL_MIRROR, Scene
+from .scene import CLOSURE_HOLDOUT, CLOSURE_TRANSPARENT, MATERIAL_CLOSURES, MATERIAL_MIRROR, Scene
 from .settings import RenderSettings
+from .surface import limits_for
 from .vec import F32
 
 
@@ -100,6 +102,8 @@ class PreparedScene:
         used = np.unique(self.material) if self.material.size else np.zeros(0, np.int64)
         self.kinds_present = sorted({int(k) for k in self.kind[used]}) or [0]
         self.has_mirror = MATERIAL_MIRROR in self.kinds_present
+        self._prepare_closures(mats)
+        self.within_limits = limits_for(settings, self.kinds_present, self.closures is not None)
 
         area = scene.area_lights
         light_corners = (area.triangles - frame.centre) * frame.scale
@@ -109,6 +113,35 @@ class PreparedScene:
         self.light_camera_visible = area.camera_visible
         self._prepare_lights(corners, light_corners)
         self.nothing_to_trace = self._nothing_to_trace()
+
+    def _prepare_closures(self, mats) -> None:
+        """The closure table, and which materials pass light (transparency) or cut out the
+        image (holdout): the stages that need them run only when a scene has them."""
+        m = mats.kind.shape[0]
+        c = mats.closures
+        self.closures = None if c is None or c.size == 0 else ClosureTable(c, m)
+        self.transparent_material = np.zeros(m, bool)
+        self.holdout_material = np.zeros(m, bool)
+        self.tangents = None
+        if self.closures is None:
+            self.has_transparency = self.has_holdout = False
+            return
+        weighted = c.weight.max(axis=1) > 0
+        for flag, kind in ((self.transparent_material, CLOSURE_TRANSPARENT),
+                           (self.holdout_material, CLOSURE_HOLDOUT)):  # fmt: skip
+            flag[np.unique(c.material[(c.kind == kind) & weighted])] = True
+        used = np.zeros(m, bool)
+        used[np.unique(self.material)] = True
+        self.has_transparency = bool((self.transparent_material & used).any())
+        self.has_holdout = bool((self.holdout_material & used).any())
+        # The "black surface" test reads albedo: a closure material is black when no closure
+        # reflects, transmits or cuts out anything.
+        live = np.bincount(c.material, weighted, minlength=m) > 0
+        closure_rows = mats.kind == MATERIAL_CLOSURES
+        self.albedo[:, closure_rows] = live[closure_rows].astype(np.float64)
+        tangents = self.scene.mesh.corner_tangents
+        if tangents is not None and self.closures.anisotropic:
+            self.tangents = np.ascontiguousarray(tangents.reshape(-1, 9).T, F32)
 
     def _prepare_lights(self, corners: np.ndarray, light_corners: np.ndarray) -> None:
         scene, frame, r_scale, st = self.scene, self.frame, self.radiance_scale, self.settings

@@ -216,7 +216,9 @@ class Renderer:
             self._pool.shutdown(wait=True)
 
     def _splat(self, res) -> None:
-        self.film.splat(res.pixel, res.radiance, res.alpha, res.depth, res.normal, res.cost)
+        self.film.splat(
+            res.pixel, res.radiance, res.alpha, res.depth, res.normal, res.cost, res.holdout
+        )
         if self.pilot_half is not None:
             half = (res.sample < self.pilot) & (res.sample % 2 == 1)
             if half.any():
@@ -227,6 +229,7 @@ class Renderer:
                     res.depth[half],
                     res.normal[half],
                     res.cost[half],
+                    None if res.holdout is None else res.holdout[half],
                 )
 
     def _update_stats(self, res, seconds: float) -> None:

@@ -16,7 +16,30 @@ import numpy as np
 
 MATERIAL_DIFFUSE = 0
 MATERIAL_MIRROR = 1
-MATERIAL_KINDS = (MATERIAL_DIFFUSE, MATERIAL_MIRROR)
+MATERIAL_CLOSURES = 2  # a weighted list of closures (the `Closures` table)
+MATERIAL_KINDS = (MATERIAL_DIFFUSE, MATERIAL_MIRROR, MATERIAL_CLOSURES)
+
+# Closure kinds (Cycles' closure types; kernel/closures.py evaluates them).
+CLOSURE_DIFFUSE = 0  # Lambertian reflection
+CLOSURE_TRANSLUCENT = 1  # Lambertian transmission (Translucent BSDF)
+CLOSURE_GLOSSY = 2  # GGX reflection
+CLOSURE_GLASS = 3  # GGX reflection and refraction, chosen by Fresnel
+CLOSURE_REFRACTION = 4  # GGX refraction only (Refraction BSDF)
+CLOSURE_TRANSPARENT = 5  # straight pass-through (Transparent BSDF, Principled Alpha)
+CLOSURE_HOLDOUT = 6  # cut-out: alpha 0 where camera rays meet it
+CLOSURE_KINDS = tuple(range(7))
+# Fresnel terms of microfacet closures (kernel/microfacet.py).
+FRESNEL_NONE = 0  # white (Glossy BSDF: the colour is the weight)
+FRESNEL_DIELECTRIC = 1  # exact dielectric of index `ior` (Principled coat)
+FRESNEL_SCHLICK_IOR = 2  # f0..1 following the dielectric curve of `ior` (Principled, Glass)
+FRESNEL_F82 = 3  # F82-tint conductor: f0 = `f0`, tint = `f82`
+FRESNEL_CONDUCTOR = 4  # conductor of complex index `f0` + i `f82`
+FRESNEL_KINDS = tuple(range(5))
+# View-dependent factors of a closure's weight (Mix Shader factors from Fresnel and Layer Weight
+# nodes), and 1 minus each (the first input of a Mix takes 1 - factor).
+VIEW_NONE, VIEW_FRESNEL, VIEW_LAYER_FRESNEL, VIEW_LAYER_FACING = 0, 1, 2, 3
+VIEW_INVERT = 4  # added to a kind: the factor is 1 - f
+VIEW_SLOTS = 2
 
 
 class SceneError(ValueError):
@@ -164,19 +187,149 @@ class Camera:
         return self.crop[3], self.crop[2]
 
 
+_CLOSURE_DEFAULTS = {
+    "alpha": (0.0, 0.0),
+    "ior": 1.5,
+    "fresnel": FRESNEL_NONE,
+    "f0": (1.0, 1.0, 1.0),
+    "f82": (1.0, 1.0, 1.0),
+    "reflection_tint": (1.0, 1.0, 1.0),
+    "transmission_tint": (1.0, 1.0, 1.0),
+    "multiscatter": False,
+    "layer": 0,
+    "layer_weight": 1.0,
+    "layer_tint": (1.0, 1.0, 1.0),
+    "view_kind": (VIEW_NONE,) * VIEW_SLOTS,
+    "view_param": (0.0,) * VIEW_SLOTS,
+    "rotation": 0.0,
+}
+
+
+@dataclass(frozen=True)
+class Closures:
+    """The closures of MATERIAL_CLOSURES materials, one row each (C rows), in Cycles' terms.
+
+    A material's closures are consecutive rows, top layer first. Its BSDF is the sum of its
+    closures, weight x lobe; one of them (chosen in proportion to its albedo) is sampled and the
+    mixture's pdf combines all (Cycles' surface_shader.h).
+    material: (C,) int32 material row; kind: (C,) int8 CLOSURE_*; weight: (C, 3) float64 >= 0.
+    alpha: (C, 2) GGX widths (alpha_x, alpha_y) along the tangent and bitangent, Blender's
+        roughness squared; 0 is a smooth (delta) lobe. rotation: (C,) tangent rotation, turns.
+    ior: (C,) index of refraction of the medium behind the front face (or of the coat, or the
+        Principled specular's IOR-level-adjusted index); fresnel: (C,) int8 FRESNEL_*;
+        f0, f82: (C, 3) the Fresnel parameters FRESNEL_* names; reflection_tint,
+        transmission_tint: (C, 3) colours of a glass closure's two lobes.
+    multiscatter: (C,) bool, Cycles' Multiscatter GGX: energy compensation (ggx_tables.py).
+    layer: (C,) int16, the number of following closures of the same material this one
+        attenuates by its estimated reflectance (the Principled BSDF's coat and dielectric
+        specular layers); layer_weight: (C,) the closure's own share in that estimate (the coat
+        weight; 1 for the specular layer); layer_tint: (C, 3) a coat's tint over what it covers.
+    view_kind, view_param: (C, 2) view-dependent factors of the weight (VIEW_*, with their
+        IOR or blend), from Mix Shader factors driven by Fresnel or Layer Weight nodes.
+    """
+
+    material: np.ndarray
+    kind: np.ndarray
+    weight: np.ndarray
+    alpha: np.ndarray
+    ior: np.ndarray
+    fresnel: np.ndarray
+    f0: np.ndarray
+    f82: np.ndarray
+    reflection_tint: np.ndarray
+    transmission_tint: np.ndarray
+    multiscatter: np.ndarray
+    layer: np.ndarray
+    layer_weight: np.ndarray
+    layer_tint: np.ndarray
+    view_kind: np.ndarray
+    view_param: np.ndarray
+    rotation: np.ndarray
+
+    def __post_init__(self) -> None:
+        material = _array("closures.material", self.material, np.int32, (None,))
+        c = material.shape[0]
+        spec = {
+            "kind": (np.int8, (c,)), "weight": (np.float64, (c, 3)),
+            "alpha": (np.float64, (c, 2)), "ior": (np.float64, (c,)),
+            "fresnel": (np.int8, (c,)), "f0": (np.float64, (c, 3)), "f82": (np.float64, (c, 3)),
+            "reflection_tint": (np.float64, (c, 3)), "transmission_tint": (np.float64, (c, 3)),
+            "multiscatter": (bool, (c,)), "layer": (np.int16, (c,)),
+            "layer_weight": (np.float64, (c,)), "layer_tint": (np.float64, (c, 3)),
+            "view_kind": (np.int8, (c, VIEW_SLOTS)), "view_param": (np.float64, (c, VIEW_SLOTS)),
+            "rotation": (np.float64, (c,)),
+        }  # fmt: skip
+        values = {"material": material}
+        for name, (dtype, shape) in spec.items():
+            arr = _array(f"closures.{name}", getattr(self, name), dtype, shape)
+            if arr.dtype.kind == "f":
+                _require_finite(f"closures.{name}", arr)
+            values[name] = arr
+        _validate_closures(values)
+        for name, arr in values.items():
+            object.__setattr__(self, name, arr)
+
+    @property
+    def size(self) -> int:
+        return self.material.shape[0]
+
+    @staticmethod
+    def from_rows(rows: list[dict]) -> Closures:
+        """A table from one dict per closure: `material`, `kind`, `weight` and any other field
+        (defaults: smooth, IOR 1.5, no Fresnel, single scattering, no layer, no view factor)."""
+        fields_ = ["material", "kind", "weight", *_CLOSURE_DEFAULTS]
+        cols = {f: [row.get(f, _CLOSURE_DEFAULTS.get(f)) for row in rows] for f in fields_}
+        if not rows:
+            cols = {f: np.zeros((0,) + np.shape(_CLOSURE_DEFAULTS.get(f, 0))) for f in fields_}
+            cols["weight"] = np.zeros((0, 3))
+        return Closures(**cols)
+
+
+def _validate_closures(v: dict) -> None:
+    c = v["material"].shape[0]
+    if c and (np.diff(v["material"]) < 0).any():
+        raise SceneError("closures.material: a material's closures must be consecutive rows")
+    bad = [k for k in np.unique(v["kind"]).tolist() if k not in CLOSURE_KINDS]
+    if bad:
+        raise SceneError(f"closures.kind: unknown kinds {bad}")
+    bad = [k for k in np.unique(v["fresnel"]).tolist() if k not in FRESNEL_KINDS]
+    if bad:
+        raise SceneError(f"closures.fresnel: unknown Fresnel terms {bad}")
+    for name in ("weight", "alpha", "f0", "f82", "reflection_tint", "transmission_tint",
+                 "layer_weight", "layer_tint"):  # fmt: skip
+        _require_nonnegative(f"closures.{name}", v[name])
+    if (v["ior"] <= 0).any():
+        raise SceneError("closures.ior: indices of refraction must be positive")
+    if (v["weight"] > MAX_RADIANCE).any():
+        raise SceneError(f"closures.weight: values above {MAX_RADIANCE:g}")
+    if (v["layer"] < 0).any():
+        raise SceneError("closures.layer: negative layer span")
+    # A layer covers closures of its own material only.
+    last = np.arange(c) + v["layer"].astype(np.int64)
+    if c and ((last >= c).any() or (v["material"][np.minimum(last, c - 1)] != v["material"]).any()):
+        raise SceneError("closures.layer: a layer reaches past its material's closures")
+    view = v["view_kind"] % VIEW_INVERT
+    if (view > VIEW_LAYER_FACING).any() or (v["view_kind"] >= 2 * VIEW_INVERT).any():
+        raise SceneError("closures.view_kind: unknown view factor")
+
+
 @dataclass(frozen=True)
 class Materials:
     """Material table, one row per material.
 
-    kind: (M,) int8, MATERIAL_DIFFUSE (Lambertian) or MATERIAL_MIRROR (ideal specular: delta).
-    albedo: (M, 3) float64 in [0, 1]: diffuse reflectance, or the mirror's reflectance.
+    kind: (M,) int8, MATERIAL_DIFFUSE (Lambertian), MATERIAL_MIRROR (ideal specular: delta) or
+        MATERIAL_CLOSURES (the material's rows of `closures`; none: a black surface).
+    albedo: (M, 3) float64 in [0, 1]: diffuse reflectance, or the mirror's reflectance (unused
+        by MATERIAL_CLOSURES rows).
     emission: (M, 3) float64 radiance emitted from both faces (like Blender mesh emission).
+    closures: the closure table of MATERIAL_CLOSURES rows (None when there are none).
     """
 
     kind: np.ndarray
     albedo: np.ndarray
     emission: np.ndarray
     names: tuple[str, ...] = ()
+    closures: Closures | None = None
 
     def __post_init__(self) -> None:
         kind = _array("materials.kind", self.kind, np.int8, (None,))
@@ -196,6 +349,12 @@ class Materials:
         names = tuple(self.names) or tuple(f"material {i}" for i in range(m))
         if len(names) != m:
             raise SceneError(f"materials.names: {len(names)} names for {m} materials")
+        if self.closures is not None:
+            owner = self.closures.material
+            if owner.size and (owner.min() < 0 or owner.max() >= m):
+                raise SceneError("closures.material: rows outside the material table")
+            if (kind[owner] != MATERIAL_CLOSURES).any():
+                raise SceneError("closures.material: closures of a material not MATERIAL_CLOSURES")
         for key, val in (
             ("kind", kind),
             ("albedo", albedo),
@@ -218,12 +377,15 @@ class Mesh:
     vertices: (V, 3) float64; triangles: (T, 3) int32 vertex indices;
     material_ids: (T,) int32 rows of the material table;
     corner_normals: (T, 3, 3) float32 unit shading normals per triangle corner, or None (flat).
+    corner_tangents: (T, 3, 3) float32 tangents per triangle corner (the direction anisotropic
+        closures stretch along), or None.
     """
 
     vertices: np.ndarray
     triangles: np.ndarray
     material_ids: np.ndarray
     corner_normals: np.ndarray | None = None
+    corner_tangents: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = _array("mesh.vertices", self.vertices, np.float64, (None, 3))
@@ -240,6 +402,10 @@ class Mesh:
             n = _array("mesh.corner_normals", self.corner_normals, np.float32, (t, 3, 3))
             _require_finite("mesh.corner_normals", n)
             object.__setattr__(self, "corner_normals", n)
+        if self.corner_tangents is not None:
+            tan = _array("mesh.corner_tangents", self.corner_tangents, np.float32, (t, 3, 3))
+            _require_finite("mesh.corner_tangents", tan)
+            object.__setattr__(self, "corner_tangents", tan)
 
     @staticmethod
     def empty() -> Mesh:

@@ -3,6 +3,11 @@
 Bounce counting follows Cycles: ``max_bounces = n`` allows n + 1 reflections after the camera hit,
 so 0 is direct lighting only and a closed furnace gives Le (1 - rho^(n+2)) / (1 - rho)
 (measured with bpy 5.3: a camera inside an emissive diffuse sphere gives 0.75 at n = 0, rho = 0.5).
+The per-type limits count the same way, each over its own kind of scatter (Cycles'
+path_state_next): diffuse reflections, glossy reflections (mirrors included), transmissions
+(refraction and translucency); a vertex past any limit only collects the emission it sees.
+Transparent passes count apart and without the + 1 (Cycles' transparent_max_bounces): after
+that many passes the next surface ends the path.
 """
 
 from __future__ import annotations
@@ -15,6 +20,12 @@ Pattern = Literal["sobol", "independent"]
 RouletteRule = Literal["pbrt", "cycles"]
 Heuristic = Literal["power", "balance"]
 LightSampling = Literal["solid_angle", "area"]
+BOUNCE_LIMITS = (
+    "max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces",
+    "transparent_max_bounces",
+)  # fmt: skip
+# The path state keeps 12 bits per counter (state.py); Blender's limits stop at 1024.
+MAX_BOUNCE_LIMIT = 4000
 
 
 @dataclass(frozen=True)
@@ -28,6 +39,8 @@ class RenderSettings:
         triangle's solid angle uniformly where it is large (Arvo 1995), which removes the
         1/d^2 noise near big lights; "area" samples its area uniformly, as the seed renderer did.
     sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
+    max_bounces, diffuse_bounces, glossy_bounces, transmission_bounces: bounce limits, total and
+        per type, counted as in Cycles (see above); transparent_max_bounces: transparent passes.
     russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
         surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
     batch_size: paths traced together; bounds memory (about 1 kB per path).
@@ -41,7 +54,12 @@ class RenderSettings:
     """
 
     samples: int = 16
-    max_bounces: int = 8
+    # Cycles' names and defaults (Blender 5.x: blender/addon/properties.py).
+    max_bounces: int = 12
+    diffuse_bounces: int = 4
+    glossy_bounces: int = 4
+    transmission_bounces: int = 12
+    transparent_max_bounces: int = 8
     strategy: Strategy = "mis"
     heuristic: Heuristic = "power"
     mis_power: float = 2.0
@@ -64,8 +82,9 @@ class RenderSettings:
     def __post_init__(self) -> None:
         if self.samples < 1:
             raise ValueError("samples must be >= 1")
-        if self.max_bounces < 0:
-            raise ValueError("max_bounces must be >= 0")
+        for name in BOUNCE_LIMITS:
+            if not (0 <= getattr(self, name) <= MAX_BOUNCE_LIMIT):
+                raise ValueError(f"{name} must be in [0, {MAX_BOUNCE_LIMIT}]")
         if self.strategy not in ("mis", "nee", "bsdf"):
             raise ValueError(f"strategy must be 'mis', 'nee' or 'bsdf', not {self.strategy!r}")
         if self.heuristic not in ("power", "balance"):

@@ -20,8 +20,22 @@ from .vec import F32, gather
 
 
 def _take(arrays, index):
-    """Each array's lanes `index` (the last axis), in order."""
-    return [gather(a, index) for a in arrays]
+    """Each array's lanes `index` (the last axis), in order (None stays None)."""
+    return [None if a is None else gather(a, index) for a in arrays]
+
+
+# Bounce counters, packed in one int64 per path: 12 bits each for Cycles' five counters
+# (path_state.h: bounce counts every scatter but transparent passes, then per type), then flags.
+COUNT_BITS = 12
+BOUNCE, DIFFUSE, GLOSSY, TRANSMISSION, TRANSPARENT = range(5)
+COUNT_MASK = (1 << COUNT_BITS) - 1
+THROUGH = 1 << 60  # the ray continues a straight pass through a transparent surface
+TERMINATE = 1 << 61  # the transparent bounce limit is reached: the next surface ends the path
+
+
+def count_of(counts: np.ndarray, which: int) -> np.ndarray:
+    """(N,) one counter of packed (N,) int64 counts."""
+    return (counts >> (COUNT_BITS * which)) & COUNT_MASK
 
 
 @dataclass
@@ -39,6 +53,7 @@ class PathState:
     depth: np.ndarray  # (N,) int64 index of the vertex the ray leads to (0: the camera's)
     seed: np.ndarray  # (N,) uint32 pixel seed (sampler.py)
     rev: np.ndarray  # (N,) uint32 bit-reversed sample index (sampler.py)
+    counts: np.ndarray  # (N,) int64 packed bounce counters and flags (count_of)
 
     @property
     def size(self) -> int:
@@ -50,6 +65,7 @@ class PathState:
         return PathState(
             z((3, 0), F32), z((3, 0), F32), z(0, F32), z((3, 0), F32), z(0, F32), z(0, bool),
             z((3, 0)), z(0, np.int64), z(0, np.int64), z(0, np.uint32), z(0, np.uint32),
+            z(0, np.int64),
         )  # fmt: skip
 
     def concat(self, other: PathState) -> PathState:
@@ -69,6 +85,7 @@ class SurfaceInteraction:
     depth: np.ndarray  # (N,) vertex index (0: the camera ray's hit)
     seed: np.ndarray  # (N,) uint32 pixel seed
     rev: np.ndarray  # (N,) uint32 bit-reversed sample index
+    counts: np.ndarray  # (N,) int64 packed bounce counters of the path (count_of)
     beta: np.ndarray  # (3, N) float64 throughput up to this vertex
     p: np.ndarray  # (3, N) float32 hit point
     ng: np.ndarray  # (3, N) float32 unit geometric normal, on the side of wo (two-sided)
@@ -80,6 +97,8 @@ class SurfaceInteraction:
     mat: np.ndarray  # (N,) material rows
     kind: np.ndarray  # (N,) material kinds (scene.MATERIAL_*)
     albedo: np.ndarray  # (3, N) float64 base colour (reflectance), the BSDF's input
+    front: np.ndarray  # (N,) bool: wo is on the side of the triangle's right-hand normal
+    tangent: np.ndarray | None = None  # (3, N) float32 mesh tangent (anisotropic closures)
 
     @property
     def size(self) -> int:

@@ -46,8 +46,9 @@ LE, RHO = 0.5, 0.8
 
 def exact(strategy: str = "bsdf", samples: int = 4, bounces: int = 8) -> RenderSettings:
     return RenderSettings(
-        samples=samples, max_bounces=bounces, strategy=strategy, russian_roulette=False
-    )
+        samples=samples, max_bounces=bounces, diffuse_bounces=bounces, strategy=strategy,
+        russian_roulette=False,
+    )  # fmt: skip
 
 
 # ---- zero-area and sliver triangles ----------------------------------------------------------

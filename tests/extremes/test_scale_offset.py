@@ -51,7 +51,9 @@ def furnace(scale: float, offset=(0.0, 0.0, 0.0), shape: str = "sphere", resolut
 def test_bsdf_furnace_is_exact_at_every_scale(scale: float, shape: str) -> None:
     film = render(
         furnace(scale, shape=shape),
-        RenderSettings(samples=4, max_bounces=8, strategy="bsdf", russian_roulette=False),
+        RenderSettings(
+            samples=4, max_bounces=8, diffuse_bounces=8, strategy="bsdf", russian_roulette=False
+        ),
     )
     np.testing.assert_allclose(film.mean(), furnace_radiance(LE, RHO, 8), rtol=1e-12, atol=0)
     assert (film.alpha() == 1.0).all()  # no camera ray escaped through a crack
@@ -70,7 +72,9 @@ def test_bsdf_furnace_is_exact_moved_and_scaled(case: str, shape: str) -> None:
     offset, scale = MOVED[case]
     film = render(
         furnace(scale, offset, shape),
-        RenderSettings(samples=4, max_bounces=8, strategy="bsdf", russian_roulette=False),
+        RenderSettings(
+            samples=4, max_bounces=8, diffuse_bounces=8, strategy="bsdf", russian_roulette=False
+        ),
     )
     # The float64 vertices themselves are rounded at 1e6 m (ulp 1.2e-10 m = 1e-6 of 1e-4 m):
     # the furnace does not care where exactly its walls are, only that they are closed.

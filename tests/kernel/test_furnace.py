@@ -1,7 +1,7 @@
 """Furnace tests (issue 2, criterion 1): a closed diffuse enclosure of albedo rho emitting Le.
 
-Oracle (tests/oracles.py, Cycles' bounce convention in settings.py): with max_bounces = n every
-point has radiance Le (1 - rho^(n+2)) / (1 - rho), whatever the enclosure's shape. With cosine BSDF
+Oracle (tests/oracles.py, Cycles' bounce convention in settings.py): with max_bounces = n (and
+as many diffuse bounces: Cycles' default limits diffuse ones to 4) every point has radiance Le (1 - rho^(n+2)) / (1 - rho), whatever the enclosure's shape. With cosine BSDF
 sampling, no NEE and no Russian roulette, every sample carries exactly that value (f cos / pdf =
 rho at every bounce and every path reaches the bounce limit), so any deviation beyond float
 rounding is a bug. NEE and MIS are noisy there but unbiased: their image mean must lie within
@@ -36,7 +36,7 @@ def render_furnace(rho: float, bounces: int, **kw):
         shape=shape,
         subdivisions=3,
     )
-    film = render(scene, RenderSettings(max_bounces=bounces, **kw))
+    film = render(scene, RenderSettings(max_bounces=bounces, diffuse_bounces=bounces, **kw))
     assert film.stats["rejected_samples"] == 0
     assert np.isfinite(film.mean()).all()
     return film
