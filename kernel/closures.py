@@ -516,6 +516,7 @@ def sample(sh: Shading, u: np.ndarray) -> ClosureSample:
     delta_w = np.zeros((3, m), F32)
     delta = passes.copy()
     label = np.full(m, LABEL_TRANSPARENT, np.int8)
+    z = np.zeros(m, F32)  # the sampled direction's height over its closure's normal
     kind_of = np.full(m, -1)
     kind_of[picked] = sh.kind[e[picked]]
     for kind in sh.groups:
@@ -527,14 +528,20 @@ def sample(sh: Shading, u: np.ndarray) -> ClosureSample:
         local, dw, dl, lb = _sample_kind(kind, lobe, u[0:2, lanes], u_e[lanes].astype(F32))
         world = gather(sh.x, ents) * local[0] + gather(sh.y, ents) * local[1]
         wi[:, lanes] = world + gather(sh.n, ents) * local[2]
-        delta_w[:, lanes], delta[lanes], label[lanes] = dw, dl, lb
+        delta_w[:, lanes], delta[lanes], label[lanes], z[lanes] = dw, dl, lb, local[2]
     wi, _ = normalize(wi)
-    return _weigh(sh, e, picked, passes, wi, delta_w, delta, label)
+    # Cycles' check (bsdf_microfacet_sample): a reflection must leave above both the closure's
+    # normal and the geometric surface, a transmission below both; else the sample fails (a
+    # reflection about a steep microfacet may point down, where the lobe's refraction would
+    # otherwise claim it).
+    up = dot(wi, sh.ng) > 0
+    side_ok = np.where(label == LABEL_TRANSMIT, (z < 0) & ~up, (z > 0) & up)
+    return _weigh(sh, e, picked & side_ok, passes, wi, delta_w, delta, label)
 
 
 def _weigh(sh: Shading, e, picked, passes, wi, delta_w, delta, label) -> ClosureSample:
-    """The throughput weights of sampled directions (see `sample`); a direction on the wrong
-    side of the geometric surface for its lobe, or one its own lobe cannot produce, fails."""
+    """The throughput weights of sampled directions (see `sample`; `picked`: the lanes whose
+    closure produced a direction on its side); a direction its own lobe gives no density fails."""
     m = sh.size
     weight = np.zeros((3, m))
     pdf = np.zeros(m, F32)
@@ -544,14 +551,12 @@ def _weigh(sh: Shading, e, picked, passes, wi, delta_w, delta, label) -> Closure
         ok = smooth & (mix_pdf > 0) & (entry_pdf[e] > 0)
         weight = np.where(ok, f / np.where(ok, mix_pdf, 1), 0)
         pdf = np.where(ok, mix_pdf, 0).astype(F32)
-    sharp = picked & delta
+    sharp = picked & delta & (sh.lobe.wo[2, e] > 0)
     if sharp.any():
-        up = dot(wi, sh.ng) > 0
-        side_ok = np.where(label == LABEL_TRANSMIT, ~up, up) & (sh.lobe.wo[2, e] > 0)
         prob = (1 - sh.p_pass) * sh.p[e] / np.where(sh.psum > 0, sh.psum, 1)
         with np.errstate(divide="ignore", invalid="ignore"):
             w_delta = gather(sh.w, e) * delta_w / prob
-        weight = np.where(sharp & side_ok & (prob > 0), w_delta, weight)
+        weight = np.where(sharp & (prob > 0), w_delta, weight)
     if passes.any():
         w_pass = sh.transparent / np.where(sh.p_pass > 0, sh.p_pass, 1)
         weight = np.where(passes, w_pass, weight)

@@ -51,11 +51,9 @@ SHAPES = {
     "ggx_gen_schlick_ior_s": (16, 16, 16),
     "ggx_gen_schlick_s": (16, 16, 16),
 }
-# Default quadrature points per side of the visible-normal square. The integrand jumps where the
-# scattered direction crosses the horizon; the midpoint rule's error there is largest at low
-# roughness and grazing views: 7e-4 at roughness 0.05, mu 0.05 with 512 (against 4e6 random
-# samples), 6e-5 at roughness 0.5, mu 0.5 (against a spherical quadrature).
+# Default quadrature points per side of the visible-normal square (integrate_square).
 QUADRATURE = 512
+REFINE = 16  # sub-cells per side where the integrand jumps
 
 
 @cache
@@ -119,12 +117,6 @@ def ior_of_node(z: np.ndarray) -> np.ndarray:
     return ior_from_f0(z**4)
 
 
-def _square(n: int) -> np.ndarray:
-    g = (np.arange(n) + 0.5) / n
-    u0, u1 = np.meshgrid(g, g, indexing="ij")
-    return np.stack([u0.ravel(), u1.ravel()])
-
-
 def _view(mu: float, count: int) -> np.ndarray:
     wo = np.array([np.sqrt(max(0.0, 1 - mu * mu)), 0.0, mu])
     return np.repeat(wo[:, None], count, axis=1)
@@ -135,35 +127,71 @@ def _g2_over_g1(wo, wi, alpha):
     return (1 + lo) / (1 + lo + li)
 
 
+def integrate_square(fn, n: int = QUADRATURE, refine: int = REFINE) -> float:
+    """Integral over [0, 1]^2 of fn(u) -> (value, branch): `value` smooth within each `branch`
+    (which lobes the point's scattered directions are valid for). The midpoint rule on n x n
+    cells, and refine x refine sub-cells in the cells whose corners or midpoint disagree on the
+    branch: the integrand jumps there (where a direction crosses the horizon)."""
+    g = np.arange(n + 1) / n
+    cu, cv = np.meshgrid(np.minimum(g, np.nextafter(1, 0)), g, indexing="ij")
+    _, corner = fn(np.stack([cu.ravel(), cv.ravel()]))
+    corner = corner.reshape(n + 1, n + 1)
+    m = (np.arange(n) + 0.5) / n
+    mu_, mv_ = np.meshgrid(m, m, indexing="ij")
+    value, branch = fn(np.stack([mu_.ravel(), mv_.ravel()]))
+    value, branch = value.reshape(n, n), branch.reshape(n, n)
+    mixed = np.zeros((n, n), bool)
+    for di, dj in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        mixed |= corner[di : di + n, dj : dj + n] != branch
+    total = value[~mixed].sum()
+    ci, cj = np.nonzero(mixed)
+    if ci.size:
+        sub = (np.arange(refine) + 0.5) / (refine * n)
+        su, sv = np.meshgrid(sub, sub, indexing="ij")
+        uu = (ci[:, None] / n + su.ravel()[None]).ravel()
+        vv = (cj[:, None] / n + sv.ravel()[None]).ravel()
+        total += fn(np.stack([uu, vv]))[0].sum() / (refine * refine)
+    return float(total / (n * n))
+
+
 def integrate_reflection(rough: float, mu: float, weight=None, n: int = QUADRATURE) -> float:
     """Mean over visible normals of `weight(wo, h)` (default: the lobe's f cos / pdf) where
     the reflection stays above the surface: with the default, the albedo E of a GGX lobe with
     a white Fresnel."""
-    u = _square(n)
-    wo = _view(mu, u.shape[1])
     alpha = rough * rough
-    h = sample_vndf(wo, alpha, alpha, u)
-    wi = reflect(wo, h)
-    w = _g2_over_g1(wo, wi, alpha) if weight is None else weight(wo, h)
-    return float(np.where(wi[2] > 0, w, 0).mean())
+
+    def fn(u):
+        wo = _view(mu, u.shape[1])
+        h = sample_vndf(wo, alpha, alpha, u)
+        wi = reflect(wo, h)
+        w = _g2_over_g1(wo, wi, alpha) if weight is None else weight(wo, h)
+        valid = wi[2] > 0
+        return np.where(valid, w, 0), valid.astype(np.int8)
+
+    return integrate_square(fn, n)
 
 
 def integrate_glass(rough: float, mu: float, eta: float, n: int = QUADRATURE) -> float:
     """Albedo (reflection plus transmission) of a rough dielectric interface of relative index
     eta, each branch taken with its Fresnel probability as Cycles samples it."""
-    u = _square(n)
-    wo = _view(mu, u.shape[1])
     alpha = rough * rough
-    h = sample_vndf(wo, alpha, alpha, u)
-    cos_h = (wo * h).sum(axis=0)
-    f, cos_t = fresnel_dielectric(cos_h, np.full_like(cos_h, eta))
-    wr = reflect(wo, h)
-    reflected = np.where(wr[2] > 0, _g2_over_g1(wo, wr, alpha), 0)
-    wt = refract(wo, h, cos_t, eta)
-    # Cycles takes a refraction through an index within 1e-4 of 1 as a straight pass.
-    g = 1.0 if abs(eta - 1) < 1e-4 else _g2_over_g1(wo, wt, alpha)
-    transmitted = np.where(wt[2] < 0, g, 0)
-    return float((f * reflected + (1 - f) * transmitted).mean())
+
+    def fn(u):
+        wo = _view(mu, u.shape[1])
+        h = sample_vndf(wo, alpha, alpha, u)
+        cos_h = (wo * h).sum(axis=0)
+        f, cos_t = fresnel_dielectric(cos_h, np.full_like(cos_h, eta))
+        wr = reflect(wo, h)
+        reflects = wr[2] > 0
+        wt = refract(wo, h, cos_t, eta)
+        refracts = (wt[2] < 0) & (f < 1)
+        # Cycles takes a refraction through an index within 1e-4 of 1 as a straight pass.
+        g = 1.0 if abs(eta - 1) < 1e-4 else _g2_over_g1(wo, wt, alpha)
+        value = f * np.where(reflects, _g2_over_g1(wo, wr, alpha), 0)
+        value = value + (1 - f) * np.where(refracts, g, 0)
+        return value, (reflects + 2 * refracts).astype(np.int8)
+
+    return integrate_square(fn, n)
 
 
 def _schlick_ior_s(eta: float):
@@ -186,12 +214,13 @@ def _schlick_s(exponent: float):
 
 
 # Quadrature points per side for each table (the 3-D tables have 16x more entries), and
-# Gauss-Legendre nodes in mu for the averages (E is smooth in mu): all tables take about 40
-# minutes on one core.
-RESOLUTION = {"ggx_E": 1024, "ggx_Eavg": 512, "ggx_glass_E": 512, "ggx_glass_inv_E": 512,
-              "ggx_glass_Eavg": 256, "ggx_glass_inv_Eavg": 256, "ggx_gen_schlick_ior_s": 512,
-              "ggx_gen_schlick_s": 512}  # fmt: skip
-AVERAGE_NODES = 16
+# Gauss-Legendre nodes in mu for the averages (E is smooth in mu): all tables take about
+# 40 minutes on one core. Entries are within ~2e-4 of the exact integrals (tests/stats/
+# test_ggx_tables.py checks them against a spherical quadrature and against sampling).
+RESOLUTION = {"ggx_E": 512, "ggx_Eavg": 256, "ggx_glass_E": 256, "ggx_glass_inv_E": 256,
+              "ggx_glass_Eavg": 128, "ggx_glass_inv_Eavg": 128, "ggx_gen_schlick_ior_s": 256,
+              "ggx_gen_schlick_s": 256}  # fmt: skip
+AVERAGE_NODES = {"ggx_Eavg": 16, "ggx_glass_Eavg": 8, "ggx_glass_inv_Eavg": 8}
 
 
 def integrate_table(name: str, progress=None) -> np.ndarray:
@@ -202,8 +231,8 @@ def integrate_table(name: str, progress=None) -> np.ndarray:
         mus = grid_values(shape[0])
         return np.array([[integrate_reflection(r, mu, n=n) for r in rough] for mu in mus])
     if name == "ggx_Eavg":
-        return np.array([average_over_mu(lambda mu, r=r: integrate_reflection(r, mu, n=n))
-                         for r in rough])  # fmt: skip
+        return np.array([average_over_mu(lambda mu, r=r: integrate_reflection(r, mu, n=n),
+                                         AVERAGE_NODES[name]) for r in rough])  # fmt: skip
     out = np.zeros(shape)
     zs = np.clip(np.arange(shape[0]) / (shape[0] - 1), 1e-4, 0.99)
     for k, z in enumerate(zs):
@@ -217,8 +246,8 @@ def _slice(name: str, eta: float, z: float, rough: np.ndarray, n: int) -> np.nda
     """One IOR slice of a 3-D table (or a row of a glass average)."""
     glass_eta = 1 / eta if "_inv_" in name else eta
     if name.endswith("Eavg"):
-        return np.array([average_over_mu(lambda mu, r=r: integrate_glass(r, mu, glass_eta, n))
-                         for r in rough])  # fmt: skip
+        return np.array([average_over_mu(lambda mu, r=r: integrate_glass(r, mu, glass_eta, n),
+                                         AVERAGE_NODES[name]) for r in rough])  # fmt: skip
     if name.startswith("ggx_glass"):
         weight = None
     elif name == "ggx_gen_schlick_ior_s":
@@ -234,7 +263,7 @@ def _slice(name: str, eta: float, z: float, rough: np.ndarray, n: int) -> np.nda
     return np.array([[entry(r, mu) for r in rough] for mu in grid_values(SHAPES[name][1])])
 
 
-def average_over_mu(albedo, nodes: int = AVERAGE_NODES) -> float:
+def average_over_mu(albedo, nodes: int = 16) -> float:
     """2 int_0^1 E(mu) mu dmu by Gauss-Legendre on `nodes` points (E is smooth in mu)."""
     x, w = np.polynomial.legendre.leggauss(nodes)
     mu = 0.5 * (x + 1)

@@ -40,7 +40,7 @@ from .scene import (
     FRESNEL_NONE,
     FRESNEL_SCHLICK_IOR,
 )
-from .vec import F32
+from .vec import F32, gather
 
 # Cycles' threshold on alpha_x alpha_y below which a microfacet lobe is a delta (5.2+:
 # roughness_is_almost_specular): roughness below 0.0038.
@@ -65,7 +65,7 @@ class Lobe:
     singular: np.ndarray  # (E,) bool: a delta lobe
 
     def take(self, idx: np.ndarray) -> Lobe:
-        return Lobe(*(a[..., idx] for a in self.__dict__.values()))
+        return Lobe(*(gather(a, idx) for a in self.__dict__.values()))
 
 
 def fresnel(lobe: Lobe, cos: np.ndarray) -> np.ndarray:
@@ -85,6 +85,12 @@ def fresnel(lobe: Lobe, cos: np.ndarray) -> np.ndarray:
         else:
             assert kind == FRESNEL_NONE
     return out
+
+
+def _widths(lobe: Lobe):
+    """GGX widths safe to divide by: singular entries (alpha ~ 0) are masked out of every
+    evaluation, but their D would divide by zero on the way."""
+    return np.maximum(lobe.ax, F32(1e-7)), np.maximum(lobe.ay, F32(1e-7))
 
 
 def _avg(rgb: np.ndarray) -> np.ndarray:
@@ -135,8 +141,9 @@ def glossy_eval(lobe: Lobe, wi: np.ndarray, up: np.ndarray, split=None):
     valid = (wo[2] > 0) & (wi[2] > 0) & up & ~lobe.singular
     h = wo + wi
     h = h * (1 / np.sqrt(np.maximum((h * h).sum(axis=0), F32(1e-30))))
-    d = ggx_d(h, lobe.ax, lobe.ay)
-    lo, li = ggx_lambda(wo, lobe.ax, lobe.ay), ggx_lambda(wi, lobe.ax, lobe.ay)
+    ax, ay = _widths(lobe)
+    d = ggx_d(h, ax, ay)
+    lo, li = ggx_lambda(wo, ax, ay), ggx_lambda(wi, ax, ay)
     common = d / (4 * np.maximum(wo[2], F32(1e-7)))
     cos_h = (wo * h).sum(axis=0)
     f, p = (fresnel(lobe, cos_h), F32(1)) if split is None else split(lobe, cos_h)
@@ -185,8 +192,9 @@ def _refraction_eval(lobe: Lobe, wi: np.ndarray, ok: np.ndarray):
     straight = np.abs(eta - 1) < STRAIGHT_ETA
     valid = ok & (wo[2] > 0) & (cos_o > 0) & (cos_i < 0) & ~lobe.singular & ~straight
     _, t, p_reflect, _ = glass_split(lobe, cos_o)
-    d = ggx_d(h, lobe.ax, lobe.ay)
-    lo, li = ggx_lambda(wo, lobe.ax, lobe.ay), ggx_lambda(wi, lobe.ax, lobe.ay)
+    ax, ay = _widths(lobe)
+    d = ggx_d(h, ax, ay)
+    lo, li = ggx_lambda(wo, ax, ay), ggx_lambda(wi, ax, ay)
     denom = cos_o + eta * cos_i
     jac = eta * eta * np.abs(cos_o * cos_i) / np.maximum(denom * denom, F32(1e-30))
     common = d * jac / np.maximum(wo[2], F32(1e-7))
@@ -217,4 +225,3 @@ def glass_sample(lobe: Lobe, u: np.ndarray, u_lobe: np.ndarray):
 def delta_refraction(lobe: Lobe, refracts: np.ndarray) -> np.ndarray:
     """(E,) bool: a sampled refraction that is a delta (smooth, or into an index of 1)."""
     return refracts & (lobe.singular | (np.abs(lobe.eta - 1) < STRAIGHT_ETA))
-

@@ -31,7 +31,9 @@ def ggx_d(h: np.ndarray, ax: np.ndarray, ay: np.ndarray) -> np.ndarray:
     h's tangential components, not 1 - h.z^2: at alpha 1e-4 that difference loses all its
     bits in float32."""
     sx, sy = h[0] / ax, h[1] / ay
-    q = sx * sx + sy * sy + h[2] * h[2]
+    # q >= h.z^2 > 0 for any unit h above the surface; the floor only catches h = 0 (wo = -wi),
+    # which callers mask, keeping D finite (alpha >= 1e-7 there) without a warning.
+    q = np.maximum(sx * sx + sy * sy + h[2] * h[2], 1e-9)
     return 1 / (np.pi * ax * ay * q * q)
 
 

@@ -144,3 +144,43 @@ def integrate_cells(
         f = density(np.column_stack([xx.ravel(), yy.ravel()])).reshape(ires, ny, ires)
         out[i] = f.mean(axis=(0, 2)) / (nx * ny)
     return out
+
+
+@dataclass(frozen=True)
+class ThetaCap:
+    """The cap within angle theta_max of +z mapped to the unit square by angle: theta =
+    theta_max g(x), y = phi / 2 pi, so d omega = 2 pi theta_max g'(x) sin(theta) dx dy
+    (`weight`). g(x) = x ("linear") keeps cells small in angle at both poles (an equal-area grid
+    puts the peak of a narrow lobe at a pole into one cell); x^2 ("square") makes them finer
+    still about +z, 3x^2 - 2x^3 ("smooth") about both poles, where lobes' peaks are."""
+
+    theta_max: float
+    mapping: str = "linear"
+
+    def _g(self, x):
+        if self.mapping == "square":
+            return x * x, 2 * x
+        if self.mapping == "smooth":
+            return x * x * (3 - 2 * x), 6 * x * (1 - x)
+        return x, np.ones_like(x)
+
+    def to_square(self, w: np.ndarray) -> np.ndarray:
+        t = np.clip(np.arctan2(np.hypot(w[:, 0], w[:, 1]), w[:, 2]) / self.theta_max, 0, None)
+        if self.mapping == "square":
+            x = np.sqrt(t)
+        elif self.mapping == "smooth":  # the inverse of smoothstep
+            x = 0.5 - np.sin(np.arcsin(np.clip(1 - 2 * t, -1, 1)) / 3)
+        else:
+            x = t
+        phi = np.arctan2(w[:, 1], w[:, 0]) % (2 * np.pi)
+        return np.column_stack([x, phi / (2 * np.pi)])
+
+    def from_square(self, xy: np.ndarray) -> np.ndarray:
+        theta = self.theta_max * self._g(xy[:, 0])[0]
+        phi = 2 * np.pi * xy[:, 1]
+        s = np.sin(theta)
+        return np.column_stack([s * np.cos(phi), s * np.sin(phi), np.cos(theta)])
+
+    def weight(self, xy: np.ndarray) -> np.ndarray:
+        g, dg = self._g(xy[:, 0])
+        return 2 * np.pi * self.theta_max * dg * np.sin(self.theta_max * g)

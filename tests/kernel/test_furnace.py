@@ -1,12 +1,13 @@
 """Furnace tests (issue 2, criterion 1): a closed diffuse enclosure of albedo rho emitting Le.
 
 Oracle (tests/oracles.py, Cycles' bounce convention in settings.py): with max_bounces = n (and
-as many diffuse bounces: Cycles' default limits diffuse ones to 4) every point has radiance Le (1 - rho^(n+2)) / (1 - rho), whatever the enclosure's shape. With cosine BSDF
-sampling, no NEE and no Russian roulette, every sample carries exactly that value (f cos / pdf =
-rho at every bounce and every path reaches the bounce limit), so any deviation beyond float
-rounding is a bug. NEE and MIS are noisy there but unbiased: their image mean must lie within
-5 sigma, sigma from the film's own variance. The sphere furnace is used for NEE and MIS because in a
-cube cos cos / d^2 is unbounded along the edges (heavy-tailed, the sample variance is unreliable).
+as many diffuse bounces: Cycles' default limits diffuse ones to 4) every point has radiance
+Le (1 - rho^(n+2)) / (1 - rho), whatever the enclosure's shape. With cosine BSDF sampling, no
+NEE and no Russian roulette, every sample carries exactly that value (f cos / pdf = rho at every
+bounce and every path reaches the bounce limit), so any deviation beyond float rounding is a bug.
+NEE and MIS are noisy there but unbiased: their image mean must lie within 5 sigma, sigma from
+the film's own variance. The sphere furnace is used for NEE and MIS because in a cube
+cos cos / d^2 is unbounded along the edges (heavy-tailed, the sample variance is unreliable).
 """
 
 from __future__ import annotations
