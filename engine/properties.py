@@ -15,6 +15,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
 from ..kernel import RenderSettings
+from ..kernel.settings import BOUNCE_LIMITS
 
 # Tooltips are one or two short lines, as Cycles' are; docs/settings.md has the details.
 STRATEGIES = (
@@ -126,8 +127,43 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     max_bounces: IntProperty(
         name="Max Bounces",
         description=(
-            "Reflections after the first hit, counted as in Cycles (0 = direct light "
+            "Total bounces after the first hit, counted as in Cycles (0 = direct light "
             "only). Fewer: faster but darker"
+        ),
+        default=12,
+        min=0,
+        soft_max=64,
+        max=1024,
+    )
+    diffuse_bounces: IntProperty(
+        name="Diffuse",
+        description="Diffuse reflections allowed, within Max Bounces (Cycles' default 4)",
+        default=4,
+        min=0,
+        soft_max=64,
+        max=1024,
+    )
+    glossy_bounces: IntProperty(
+        name="Glossy",
+        description="Glossy and mirror reflections allowed, within Max Bounces",
+        default=4,
+        min=0,
+        soft_max=64,
+        max=1024,
+    )
+    transmission_bounces: IntProperty(
+        name="Transmission",
+        description="Refractions and translucent passes allowed, within Max Bounces",
+        default=12,
+        min=0,
+        soft_max=64,
+        max=1024,
+    )
+    transparent_max_bounces: IntProperty(
+        name="Transparent",
+        description=(
+            "Passes through transparent surfaces, counted apart from the others. Too few "
+            "show stacked cut-outs as black"
         ),
         default=8,
         min=0,
@@ -245,7 +281,7 @@ def render_settings(scene, frame: int = 0) -> RenderSettings:
     seed = props.seed + (frame if props.use_animated_seed else 0)
     return RenderSettings(
         samples=props.samples,
-        max_bounces=props.max_bounces,
+        **{name: getattr(props, name) for name in BOUNCE_LIMITS},
         strategy=props.strategy.lower(),
         heuristic=props.heuristic.lower(),
         mis_power=props.beta,

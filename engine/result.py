@@ -48,10 +48,13 @@ class PassSpec:
 
 
 def fill_combined(film: Film, ctx: PassContext, out: np.ndarray) -> None:
-    """RGBA = mean radiance, alpha 1. With a transparent film, camera rays that escape carry no
-    colour and alpha 0: the kernel adds the world radiance W to every escaped camera ray with
-    weight 1 (beta = 1, no MIS at the camera vertex), so those samples add exactly
-    W (n - alpha_sum) to a pixel's sum; removing it leaves the premultiplied surface colour.
+    """RGBA = mean radiance, alpha 1 but where holdouts cut the image out. With a transparent
+    film, camera rays that escape carry no colour and alpha 0: the kernel adds the world
+    radiance W to every escaped camera path with its throughput e (1 for a camera ray; a
+    straight pass through a grey transparent surface keeps it 1; no MIS at the camera vertex),
+    so those samples add exactly W (sum of e, escaped_weight) to a pixel's sum; removing it
+    leaves the premultiplied surface colour. (A coloured Transparent BSDF seen against the world
+    leaves W (e_rgb - avg e) there: the film's alpha is one number, as Cycles'.)
 
     Refreshed during the render, so it reads the film's accumulators directly instead of
     film.mean(): no full-size float64 temporaries (measured 3-10x faster at 1080p)."""
@@ -59,7 +62,7 @@ def fill_combined(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     inv_n = (1.0 / np.maximum(film.count, 1)).reshape(shape)
     total = film.sum.reshape(*shape, 3)
     world = np.asarray(ctx.scene.world_radiance) if ctx.transparent else np.zeros(3)
-    escaped = (film.count - film.alpha_sum).reshape(shape) if world.any() else None
+    escaped = escaped_weight(film).reshape(shape) if world.any() else None
     for c in range(3):
         if escaped is None or world[c] == 0:
             np.multiply(total[..., c], inv_n, out=out[..., c], casting="same_kind")
@@ -69,8 +72,19 @@ def fill_combined(film: Film, ctx: PassContext, out: np.ndarray) -> None:
             np.multiply(colour, inv_n, out=out[..., c], casting="same_kind")
     if ctx.transparent:
         np.multiply(film.alpha_sum.reshape(shape), inv_n, out=out[..., 3], casting="same_kind")
+    elif film.holdout_sum.any():
+        # Holdouts cut out the image whatever the film (Cycles writes their alpha always).
+        out[..., 3] = 1.0 - film.holdout_sum.reshape(shape) * inv_n
     else:
         out[..., 3] = 1.0
+
+
+def escaped_weight(film: Film) -> np.ndarray:
+    """(N,) per pixel, the summed throughput of camera paths (straight passes through
+    transparent surfaces included) that escaped to the world: each carried exactly the world
+    radiance W times it, so a transparent film removes W times this. 1 - alpha of a sample is
+    its escapes plus its holdouts (kernel/surface.py), hence the holdouts' share subtracted."""
+    return film.count - film.alpha_sum - film.holdout_sum
 
 
 def fill_depth(film: Film, ctx: PassContext, out: np.ndarray) -> None:
@@ -99,7 +113,7 @@ def fill_noise(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     count = film.count.reshape(h, w)
     total = film.sum.reshape(h, w, 3)
     total_sq = film.sum_sq.reshape(h, w, 3)
-    escaped_all = (film.count - film.alpha_sum).reshape(h, w)
+    escaped_all = escaped_weight(film).reshape(h, w)
     world = np.asarray(ctx.scene.world_radiance) if ctx.transparent else np.zeros(3)
     for r0 in range(0, h, BAND_ROWS):
         rows = slice(r0, r0 + BAND_ROWS)

@@ -81,10 +81,13 @@ class EMBER_RENDER_PT_light_paths(EmberPanel, bpy.types.Panel):
     def draw(self, context) -> None:
         layout = split(self.layout)
         props = context.scene.ember
+        col = layout.column(align=True)
+        col.prop(props, "max_bounces", text="Total")
+        for name in ("diffuse_bounces", "glossy_bounces", "transmission_bounces",
+                     "transparent_max_bounces"):  # fmt: skip
+            col.prop(props, name)
         col = layout.column()
-        col.prop(props, "max_bounces")
         col.prop(props, "use_russian_roulette")
-        col = layout.column()
         col.prop(props, "strategy")
         sub = col.column()
         sub.active = props.strategy == "MIS"

@@ -300,3 +300,63 @@ def emissive_room(resolution=64, albedo: float = 0.5, emission: float = 0.5) -> 
         look_at([-0.3, -0.95, 1.3], [0.2, 0.1, 0.45]), width, height, screen_window=window
     )
     return Scene(camera=camera, mesh=b.mesh(), materials=materials)
+
+
+# Veach's MIS scene (thesis, section 9.3.4; the layout of Bitterli's "veach-mis" rendering
+# resources): four sphere lights of equal power, radii 0.0333, 0.1, 0.3 and 0.9 with radiances
+# 901.803, 100, 11.1111 and 1.23457 (L r^2 = 1), over four glossy plates of increasing
+# roughness, each tilted to mirror the row of lights into the camera.
+VEACH_LIGHTS = ((-3.75, 0.0333, 901.803), (-1.25, 0.1, 100.0), (1.25, 0.3, 11.1111),
+                (3.75, 0.9, 1.23457))  # fmt: skip
+VEACH_ROUGHNESS = (0.02, 0.05, 0.1, 0.3)  # farthest plate to nearest
+VEACH_EYE, VEACH_TARGET, VEACH_FOV = (0.0, 2.0, 15.0), (0.0, -2.0, 2.5), 28.0
+
+
+def veach_plate_corners() -> list[np.ndarray]:
+    """(4, 3) corners of each plate (counter-clockwise seen from the camera), farthest first:
+    9 m wide, 1.5 m deep, the normal halfway between the directions to the camera and to the
+    lights' centre, so the plate mirrors the lights into the view."""
+    eye, lights = np.array(VEACH_EYE), np.array([0.0, 0.0, 0.0])
+    out = []
+    for i in range(4):
+        centre = np.array([0.0, -1.0 - 0.9 * i, 0.8 + 1.9 * i])
+        to_eye = (eye - centre) / np.linalg.norm(eye - centre)
+        to_light = (lights - centre) / np.linalg.norm(lights - centre)
+        n = (to_eye + to_light) / np.linalg.norm(to_eye + to_light)
+        x = np.array([1.0, 0.0, 0.0])
+        t = np.cross(n, x)
+        half_w, half_d = 4.5, 0.75
+        quad = [centre - half_w * x - half_d * t, centre + half_w * x - half_d * t,
+                centre + half_w * x + half_d * t, centre - half_w * x + half_d * t]  # fmt: skip
+        if np.dot(np.cross(quad[1] - quad[0], quad[2] - quad[0]), n) < 0:
+            quad = quad[::-1]
+        out.append(np.array(quad))
+    return out
+
+
+def veach_plates(resolution=(96, 64), multiscatter: bool = False) -> Scene:
+    """Veach's four plates under four sphere lights (Glossy BSDF plates, colour 0.7, GGX
+    roughness 0.02 to 0.3; a black world)."""
+    from .scene import MATERIAL_CLOSURES, Closures, PointLights
+    from .shaders import glossy
+
+    width, height = _resolution(resolution)
+    b = MeshBuilder()
+    for i, quad in enumerate(veach_plate_corners()):
+        b.quad(*quad, material=i)
+    rows = [{**glossy((0.7,) * 3, r, multiscatter=multiscatter)[0], "material": i}
+            for i, r in enumerate(VEACH_ROUGHNESS)]  # fmt: skip
+    materials = Materials(
+        kind=np.full(4, MATERIAL_CLOSURES), albedo=np.zeros((4, 3)), emission=np.zeros((4, 3)),
+        names=tuple(f"plate {r}" for r in VEACH_ROUGHNESS), closures=Closures.from_rows(rows),
+    )  # fmt: skip
+    x, r, radiance = (np.array(c) for c in zip(*VEACH_LIGHTS, strict=True))
+    lights = PointLights(
+        position=np.stack([x, np.zeros(4), np.zeros(4)], axis=1),
+        intensity=np.repeat((radiance * np.pi * r * r)[:, None], 3, axis=1),
+        radius=r, soft_falloff=np.zeros(4, bool), camera_visible=np.ones(4, bool),
+    )  # fmt: skip
+    half = np.tan(np.radians(VEACH_FOV) / 2)
+    camera = Camera(look_at(VEACH_EYE, VEACH_TARGET, (0, 1, 0)), width, height,
+                    screen_window=fitted_window(width, height, half))  # fmt: skip
+    return Scene(camera=camera, mesh=b.mesh(), materials=materials, point_lights=lights)

@@ -2,8 +2,8 @@
 
 `point(rows, mu)` sets up N identical lanes of one material (closure rows as
 scene.Closures.from_rows takes them) seen from view cosine mu in the x-z plane, on a surface
-whose normal is +z, through the kernel's own closures.setup. `principled(...)` builds the
-Principled BSDF's closures the way the exporter does. Importable as `bsdf_cases` from any test.
+whose normal is +z, through the kernel's own closures.setup. The closures come from
+kernel/shaders.py, as the exporter makes them. Importable as `bsdf_cases` from any test.
 """
 
 from __future__ import annotations
@@ -12,16 +12,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ember.kernel import closures
-from ember.kernel.scene import (
-    CLOSURE_DIFFUSE,
-    CLOSURE_GLASS,
-    CLOSURE_GLOSSY,
-    FRESNEL_F82,
-    FRESNEL_NONE,
-    FRESNEL_SCHLICK_IOR,
-    Closures,
-)
+from ember.kernel import closures, shaders
+from ember.kernel.scene import Closures
 
 
 def view(mu: float) -> np.ndarray:
@@ -41,52 +33,25 @@ def point(rows: list[dict], mu: float, n: int = 1, front: bool = True):
 
 
 def glossy(roughness: float, multiscatter: bool = False, anisotropy=None, colour=(1, 1, 1)):
-    """A Glossy BSDF closure of the given roughness (alpha = roughness^2), or anisotropic
-    widths (roughness_x, roughness_y)."""
-    rx, ry = anisotropy if anisotropy is not None else (roughness, roughness)
-    return {
-        "kind": CLOSURE_GLOSSY, "weight": colour, "alpha": (rx * rx, ry * ry),
-        "fresnel": FRESNEL_NONE, "f0": colour, "multiscatter": multiscatter,
-    }  # fmt: skip
+    """A Glossy BSDF's closure (alpha = roughness^2), or one of anisotropic widths
+    (roughness_x, roughness_y) about the shading frame's tangents."""
+    if anisotropy is None:
+        return shaders.glossy(colour, roughness, multiscatter=multiscatter)[0]
+    (rx, ry), row = anisotropy, shaders.glossy(colour, 0.0, multiscatter=multiscatter)[0]
+    return {**row, "alpha": (rx * rx, ry * ry)}
 
 
 def glass(roughness: float, ior: float = 1.5, multiscatter: bool = False, colour=(1, 1, 1)):
-    f0 = ((ior - 1) / (ior + 1)) ** 2
-    return {
-        "kind": CLOSURE_GLASS, "weight": (1, 1, 1), "alpha": (roughness**2,) * 2, "ior": ior,
-        "fresnel": FRESNEL_SCHLICK_IOR, "f0": (f0,) * 3, "reflection_tint": colour,
-        "transmission_tint": colour, "multiscatter": multiscatter,
-    }  # fmt: skip
+    return shaders.glass(colour, roughness, ior, multiscatter)[0]
 
 
 def principled(base=(0.8, 0.8, 0.8), roughness=0.5, metallic=0.0, ior=1.5, coat=0.0,
                coat_roughness=0.03, multiscatter=True) -> list[dict]:  # fmt: skip
-    """The Principled BSDF's closures (dielectric specular over diffuse, a metal share, an
-    optional coat), as engine/export/materials.py writes them (Cycles' svm/closure.h)."""
-
-    a = roughness * roughness
-    rows, weight = [], 1.0
-    if coat > 0:
-        rows.append({
-            "kind": CLOSURE_GLOSSY, "weight": (coat,) * 3, "alpha": (coat_roughness**2,) * 2,
-            "ior": 1.5, "fresnel": 1, "multiscatter": True, "layer_weight": coat,
-            "layer": -1,
-        })  # fmt: skip
-    if metallic > 0:
-        rows.append({
-            "kind": CLOSURE_GLOSSY, "weight": (metallic,) * 3, "alpha": (a, a),
-            "fresnel": FRESNEL_F82, "f0": base, "f82": (1, 1, 1), "multiscatter": multiscatter,
-        })  # fmt: skip
-        weight = 1 - metallic
-    f0 = ((ior - 1) / (ior + 1)) ** 2
-    rows.append({
-        "kind": CLOSURE_GLOSSY, "weight": (weight,) * 3, "alpha": (a, a), "ior": ior,
-        "fresnel": FRESNEL_SCHLICK_IOR, "f0": (f0,) * 3, "multiscatter": multiscatter,
-        "layer": 1,
-    })  # fmt: skip
-    rows.append({"kind": CLOSURE_DIFFUSE, "weight": tuple(weight * b for b in base)})
-    if coat > 0:
-        rows[0]["layer"] = len(rows) - 1
+    """The Principled BSDF's closures, as the exporter makes them (kernel/shaders.py)."""
+    rows, _ = shaders.principled(
+        base, metallic, roughness, ior, coat_weight=coat, coat_roughness=coat_roughness,
+        multiscatter=multiscatter,
+    )  # fmt: skip
     return rows
 
 

@@ -11,21 +11,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from .materials import Closure, NodeEvaluator, active_link, uses_node_tree
+from .materials import NodeEvaluator, uses_node_tree
 from .report import ExportWarnings
+from .shader_graph import ShaderSum, resolve
 
 
 class WorldEvaluator(NodeEvaluator):
     """Background nodes emit; any BSDF in a world shader contributes nothing."""
 
-    def _background(self, node, depth: int) -> Closure:
-        return Closure(emission=self.colour(node, "Color") * self.scalar(node, "Strength", 1.0))
-
-    def surface(self, socket, depth: int = 0) -> Closure:
-        link = active_link(socket)
+    def surface(self, socket, groups: tuple = (), depth: int = 0) -> ShaderSum:
+        link, inner, _ = resolve(socket, groups)
         if link is not None and link.from_node.bl_idname == "ShaderNodeBackground":
-            return self._background(link.from_node, depth)
-        return super().surface(socket, depth)
+            node = link.from_node
+            strength = self.scalar(node, "Strength", inner, 1.0)
+            return ShaderSum(emission=self.colour(node, "Color", inner) * strength)
+        return super().surface(socket, groups, depth)
 
 
 def world_radiance(scene, warnings: ExportWarnings) -> tuple[float, float, float]:
@@ -41,7 +41,7 @@ def world_radiance(scene, warnings: ExportWarnings) -> tuple[float, float, float
         ev = WorldEvaluator()
         closure = ev.surface(output.inputs["Surface"])
         rgb = closure.emission
-        if closure.diffuse.any() or closure.mirror.any():
+        if closure.rows:
             ev.note("surface shaders in a world emit nothing")
         for note in ev.notes:
             warnings.add(f"World '{world.name}': {note}")

@@ -240,3 +240,107 @@ def world_only(scene, colour=(0.4, 0.55, 0.8), strength: float = 1.0, resolution
 def depsgraph():
     """The evaluated depsgraph of the current view layer (a viewport-mode depsgraph)."""
     return bpy.context.evaluated_depsgraph_get()
+
+
+# ---- materials -------------------------------------------------------------------------------
+def principled_material(name: str, **inputs) -> bpy.types.Material:
+    """A material with one Principled BSDF; `distribution` sets its distribution, the other
+    keywords its inputs (underscores for spaces)."""
+    distribution = inputs.pop("distribution", None)
+    mat = node_material(name, "ShaderNodeBsdfPrincipled", **inputs)
+    if distribution is not None:
+        mat.node_tree.nodes["Principled BSDF"].distribution = distribution
+    return mat
+
+
+def mix_material(name: str, fac: float, first, second) -> bpy.types.Material:
+    """Mix Shader of two single-node shaders, each given as (node type, {input: value})."""
+    mat, out = _material(name)
+    nt = mat.node_tree
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    mix.inputs["Fac"].default_value = fac
+    for slot, (node_type, inputs) in ((1, first), (2, second)):
+        node = nt.nodes.new(node_type)
+        for key, value in inputs.items():
+            if key == "distribution":
+                node.distribution = value
+            else:
+                node.inputs[key].default_value = value
+        nt.links.new(node.outputs[0], mix.inputs[slot])
+    nt.links.new(mix.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def sphere(name: str, material, centre=(0.0, 0.0, 0.8), radius: float = 0.8):
+    """A smooth-shaded UV sphere (48 x 24 segments) with `material`."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=48, ring_count=24, radius=radius,
+                                         location=centre)  # fmt: skip
+    obj = bpy.context.active_object
+    obj.name = name
+    bpy.ops.object.shade_smooth()
+    obj.data.materials.append(material)
+    return obj
+
+
+def material_stage(scene, material, resolution=(32, 32), shape: str = "sphere") -> dict:
+    """`material` on a sphere (or a 1.6 m square facing the camera: shape="card") over a grey
+    floor, lit by a 2 m area light and a dim grey world: every lobe sees a light to reflect,
+    a surface to show through and a sky."""
+    grey = diffuse_material("floor", (0.5, 0.5, 0.5))
+    objs = {"floor": quad("floor", (-4, -4, 0), (4, -4, 0), (4, 4, 0), (-4, 4, 0), grey)}
+    backdrop = diffuse_material("backdrop", (0.7, 0.3, 0.2))
+    objs["backdrop"] = quad("backdrop", (-4, 2, 0), (4, 2, 0), (4, 2, 4), (-4, 2, 4), backdrop)
+    if shape == "sphere":
+        objs["object"] = sphere("object", material)
+    else:
+        objs["object"] = quad("object", (-0.8, 0, 0.1), (0.8, 0, 0.1), (0.8, 0, 1.7),
+                              (-0.8, 0, 1.7), material)  # fmt: skip
+    light_obj = light(scene, "AREA", "Area", 400.0, (1.5, -1.5, 3.0), size=2.0)
+    look_at(light_obj, (1.5, -1.5, 3.0), (0.0, 0.0, 0.5))
+    objs["light"] = light_obj
+    objs["camera"] = camera(scene, eye=(0.0, -3.6, 1.4), target=(0.0, 0.0, 0.8), lens=40.0)
+    objs["world"] = set_world(scene, (0.2, 0.22, 0.25), 1.0)
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+    scene.render.resolution_percentage = 100
+    return objs
+
+
+def veach_plates(scene, resolution=(48, 32), multiscatter: bool = False,
+                 lights_visible: bool = True) -> dict:  # fmt: skip
+    """kernel.scenes.veach_plates in Blender: Glossy BSDF plates and four sphere lights
+    (point lights of radius r with soft falloff off: radiance P / (4 pi^2 r^2)), seen by the
+    camera unless lights_visible is False."""
+    from ember.kernel import scenes
+
+    objs = {}
+    for i, (corners, rough) in enumerate(
+        zip(scenes.veach_plate_corners(), scenes.VEACH_ROUGHNESS, strict=True)
+    ):
+        inputs = {"Color": (0.7, 0.7, 0.7, 1.0), "Roughness": rough,
+                  "distribution": "MULTI_GGX" if multiscatter else "GGX"}  # fmt: skip
+        mat, out = _material(f"plate{i}")
+        node = mat.node_tree.nodes.new("ShaderNodeBsdfGlossy")
+        node.distribution = inputs.pop("distribution")
+        for key, value in inputs.items():
+            node.inputs[key].default_value = value
+        mat.node_tree.links.new(node.outputs[0], out.inputs["Surface"])
+        objs[f"plate{i}"] = quad(f"plate{i}", *corners, mat)
+    for j, (x, r, radiance) in enumerate(scenes.VEACH_LIGHTS):
+        obj = light(scene, "POINT", f"lamp{j}", radiance * 4 * math.pi**2 * r * r, (x, 0, 0),
+                    shadow_soft_size=r, use_soft_falloff=False)  # fmt: skip
+        obj.visible_camera = lights_visible
+        objs[f"lamp{j}"] = obj
+    cam = camera(scene, eye=scenes.VEACH_EYE, target=scenes.VEACH_TARGET, lens=18.0)
+    # The kernel scene's camera, +Y up (look_at above keeps Blender's +Z up).
+    m = scenes.look_at(scenes.VEACH_EYE, scenes.VEACH_TARGET, (0.0, 1.0, 0.0))
+    cam.matrix_world = Matrix([list(r) for r in m])
+    # Field of view VEACH_FOV across the shorter side (the kernel scene's fitted window).
+    w, h = resolution
+    cam.data.sensor_fit = "VERTICAL" if w >= h else "HORIZONTAL"
+    cam.data.sensor_height = cam.data.sensor_width = 36.0
+    cam.data.lens = 18.0 / math.tan(math.radians(scenes.VEACH_FOV) / 2)
+    objs["camera"] = cam
+    black_world(scene)
+    scene.render.resolution_x, scene.render.resolution_y = resolution
+    scene.render.resolution_percentage = 100
+    return objs

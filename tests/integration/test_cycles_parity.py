@@ -85,6 +85,10 @@ def configure_cycles(scene, samples: int, seed: int) -> None:
     for name in ("diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces"):
         setattr(c, name, MAX_BOUNCES)
     c.transparent_max_bounces = MAX_BOUNCES
+    # Unbiased light transport: no roughening of glossy lobes after blurry bounces (Filter
+    # Glossy, default 1), caustics kept (their defaults, set in case a file changed them).
+    c.blur_glossy = 0.0
+    c.caustics_reflective = c.caustics_refractive = True
     c.pixel_filter_type = "BOX"
     c.filter_width = 1.0  # each sample uniform in its pixel, as Ember's camera
     r = scene.render

@@ -150,3 +150,25 @@ def test_resolution_percentage(ember_engine, tmp_path) -> None:
     film = render(scenes.cornell_box(resolution=(20, 12)), RenderSettings(samples=spp))
     z = region_z(image, film, slice(None), slice(None))
     assert np.all(np.abs(z) < 4.5), z
+
+
+@pytest.mark.parametrize("transparent", [False, True])
+def test_holdout_and_transparency_reach_the_alpha(ember_engine, captured, transparent) -> None:
+    """The plane as a holdout: where it covers, colour 0 and alpha 0 whatever the film (as
+    Cycles, measured with bpy 5.3); the plane as a white Transparent BSDF: the world shows
+    through exactly, and a transparent film makes it alpha 0 and no colour."""
+    top_half_plane(ember_engine, transparent=transparent)
+    plane = bpy.data.objects["plane"]
+    plane.data.materials[0] = scenes_bpy.node_material("hold", "ShaderNodeHoldout")
+    bpy.ops.render.render()
+    rgba = captured["Combined"]
+    assert np.all(rgba[8:] == 0.0)  # the holdout's half
+    np.testing.assert_allclose(rgba[:8, :, 3], 0.0 if transparent else 1.0)
+    plane.data.materials[0] = scenes_bpy.node_material(
+        "clear", "ShaderNodeBsdfTransparent", Color=(1, 1, 1, 1)
+    )
+    bpy.ops.render.render()
+    rgba = captured["Combined"]
+    expect = (0, 0, 0) if transparent else WORLD
+    np.testing.assert_allclose(rgba[..., :3], np.broadcast_to(expect, (16, 16, 3)), atol=1e-6)
+    np.testing.assert_allclose(rgba[..., 3], 0.0 if transparent else 1.0)

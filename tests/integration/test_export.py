@@ -22,6 +22,13 @@ from mathutils import Matrix  # noqa: E402
 from ember.engine.export import ExportResult, NoCameraError, export_scene  # noqa: E402
 from ember.engine.export.camera import camera_from_view  # noqa: E402
 from ember.kernel import MATERIAL_DIFFUSE, MATERIAL_MIRROR, SceneError, scenes  # noqa: E402
+from ember.kernel.scene import (  # noqa: E402
+    CLOSURE_DIFFUSE,
+    CLOSURE_GLOSSY,
+    FRESNEL_F82,
+    FRESNEL_SCHLICK_IOR,
+    MATERIAL_CLOSURES,
+)
 
 
 def export(**kwargs) -> ExportResult:
@@ -325,9 +332,9 @@ def test_no_camera_raises_a_clear_scene_error(scene):
 
 
 def test_unsupported_nodes_give_one_warning_per_problem(scene):
-    glass = sb.node_material("Glass", "ShaderNodeBsdfGlass")
+    toon = sb.node_material("Toon", "ShaderNodeBsdfToon")
     for i in range(3):
-        cube(f"glass{i}", material=glass).location = (2 * i, 0, 0)
+        cube(f"toon{i}", material=toon).location = (2 * i, 0, 0)
     tex = sb.diffuse_material("Textured", (0.5, 0.5, 0.5))
     noise = tex.node_tree.nodes.new("ShaderNodeTexNoise")
     diffuse = tex.node_tree.nodes["Diffuse BSDF"]
@@ -346,29 +353,33 @@ def test_unsupported_nodes_give_one_warning_per_problem(scene):
     sb.camera(scene)
     sb.set_world(scene, (1.0, 1.0, 1.0))
     res = export()
-    glass_lines = [w for w in res.warnings if w.startswith("Material 'Glass'")]
-    assert glass_lines == ["Material 'Glass': Glass BSDF approximated as diffuse (3 objects)"]
+    toon_lines = [w for w in res.warnings if w.startswith("Material 'Toon'")]
+    assert toon_lines == ["Material 'Toon': Toon BSDF approximated as diffuse (3 objects)"]
     assert any("Textured" in w and "Noise Texture" in w for w in res.warnings)
     assert any(w.startswith("Material 'Hot': albedo") and "clamped" in w for w in res.warnings)
     assert len(res.warnings) == len(set(res.warnings)) == 3
     m = res.scene.materials
     assert np.allclose(m.albedo[m.names.index("Hot")], 1.0)
     assert np.allclose(m.albedo[m.names.index("Textured")], 0.5)  # the socket's own value
-    assert np.allclose(m.albedo[m.names.index("Glass")], 1.0)  # Glass BSDF's white colour
+    assert np.allclose(m.albedo[m.names.index("Toon")], 0.8)  # Toon BSDF's colour
 
 
 def test_one_approximation_in_many_materials_is_one_line(scene):
-    """Every default Principled BSDF lacks the specular layer: five of them (on six objects)
-    make one line naming three and counting the rest, not five lines every render."""
+    """Five Principled BSDFs with sheen (on six objects) make one line naming three and
+    counting the rest, not five lines every render; default Principled BSDFs, all modelled,
+    make none."""
     for i in range(5):
-        mat = bpy.data.materials.new(f"paint{i}")  # a default Principled BSDF tree (5.x)
+        mat = bpy.data.materials.new(f"velvet{i}")  # a default Principled BSDF tree (5.x)
+        mat.node_tree.nodes["Principled BSDF"].inputs["Sheen Weight"].default_value = 0.5
         cube(f"c{i}", material=mat).location = (2 * i, 0, 0)
-    cube("c5", material=bpy.data.materials["paint0"]).location = (0, 3, 0)
+    cube("c5", material=bpy.data.materials["velvet0"]).location = (0, 3, 0)
+    cube("c6", material=bpy.data.materials.new("paint")).location = (0, 6, 0)
     sb.camera(scene)
     sb.set_world(scene, (1.0, 1.0, 1.0))
     assert export().warnings == [
-        "Materials 'paint0', 'paint1', 'paint2' and 2 more: Principled BSDF specular layer not "
-        "modelled (diffuse base only) (6 objects)"
+        "Materials 'velvet0', 'velvet1', 'velvet2' and 2 more: Principled BSDF sheen, "
+        "subsurface scattering, thin film and thin walls are approximated (sheen and thin film "
+        "left out, subsurface scattering as diffuse, thin walls as solid) (6 objects)"
     ]
 
 
@@ -428,25 +439,34 @@ def test_principled_mix_and_mirror_materials(scene):
     sb.camera(scene)
     res = export()
     m = res.scene.materials
+    c = m.closures
 
     def row(name):
         return m.names.index(name)
 
-    assert m.kind[row("plastic")] == MATERIAL_DIFFUSE
-    assert np.allclose(m.albedo[row("plastic")], (0.2, 0.4, 0.6))
+    def closures_of(name):
+        sel = c.material == row(name)
+        return c.kind[sel], c.weight[sel], c.fresnel[sel]
+
+    # The Principled BSDF: a dielectric specular layer over its diffuse base, and emission.
+    assert m.kind[row("plastic")] == MATERIAL_CLOSURES
+    kinds, weights, fresnel = closures_of("plastic")
+    assert kinds.tolist() == [CLOSURE_GLOSSY, CLOSURE_DIFFUSE]
+    assert fresnel[0] == FRESNEL_SCHLICK_IOR and np.allclose(weights[1], (0.2, 0.4, 0.6))
+    assert c.layer[c.material == row("plastic")].tolist() == [1, 0]
     assert np.allclose(m.emission[row("plastic")], (2.0, 1.0, 0.5))
-    assert m.kind[row("chrome")] == MATERIAL_MIRROR
-    assert np.allclose(m.albedo[row("chrome")], (0.9, 0.8, 0.7))
+    # A smooth metal: one F82-tint lobe whose f0 is the base colour.
+    kinds, weights, fresnel = closures_of("chrome")
+    assert kinds.tolist() == [CLOSURE_GLOSSY] and fresnel[0] == FRESNEL_F82
+    assert np.allclose(c.f0[c.material == row("chrome")][0], (0.9, 0.8, 0.7))
+    # A Glossy BSDF of roughness 0 is the kernel's mirror; Mix of Lambertian and emission a
+    # plain diffuse row.
     assert m.kind[row("mirror")] == MATERIAL_MIRROR
     assert np.allclose(m.albedo[row("mirror")], (0.5, 0.6, 0.7))
     assert m.kind[row("glow")] == MATERIAL_DIFFUSE
     assert np.allclose(m.albedo[row("glow")], 0.75 * 0.6)
     assert np.allclose(m.emission[row("glow")], (1.0, 1.0, 0.0))
-    # Only the plastic's dielectric specular layer is approximated.
-    assert res.warnings == [
-        "Material 'plastic': Principled BSDF specular layer not modelled (diffuse base only) "
-        "(object 'plastic')"
-    ]
+    assert res.warnings == []  # everything here is modelled
 
 
 # ---- lights -------------------------------------------------------------------------------
