@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ember.kernel import Film, RenderSettings, Scene, render, scenes
-from ember.kernel.film import REL_EPS
+from ember.kernel.film import FULL_LAYOUT, REL_EPS
 
 REPO = Path(__file__).resolve().parent.parent
 CACHE = REPO / ".cache" / "ember-bench"
@@ -209,7 +209,7 @@ def reference(name: str, cfg: Config, log: Callable[[str], None] = print) -> Ref
             return Reference(z["mean"], z["var"], int(z["spp"]), float(z["seconds"]), z["cost"])
     log(f"reference {key}: rendering {cfg.reference_spp} spp ...")
     settings = settings_for(DEFAULT_STRATEGY, cfg.reference_spp, seed_for(name, "ref"), cfg)
-    film = render(SCENES[name](cfg.resolution), settings, track_cost=True)
+    film = render(SCENES[name](cfg.resolution), settings, layout=FULL_LAYOUT)
     cost = (film.cost_sum / np.maximum(film.count, 1)).reshape(film.height, film.width)
     ref = Reference(film.mean(), film.variance(), cfg.reference_spp, film.stats["seconds"], cost)
     path.parent.mkdir(parents=True, exist_ok=True)

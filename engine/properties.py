@@ -45,6 +45,16 @@ PATTERNS = (
     ),
 )
 
+PIXEL_FILTERS = (
+    ("BOX", "Box", "Each sample lands uniformly within its pixel: sharpest, most aliased"),
+    ("GAUSSIAN", "Gaussian", "A Gaussian bell: smooth, slightly soft"),
+    (
+        "BLACKMAN_HARRIS",
+        "Blackman-Harris",
+        "Cycles' default: smooth edges, little blur",
+    ),
+)
+
 HEURISTICS = (
     ("POWER", "Power", "Weights proportional to pdf to the power Beta (Veach's choice: 2)"),
     ("BALANCE", "Balance", "Weights proportional to each technique's pdf (Power, Beta = 1)"),
@@ -117,6 +127,21 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         items=PATTERNS,
         default="SOBOL",
     )
+    pixel_filter_type: EnumProperty(
+        name="Pixel Filter",
+        description="How samples around a pixel make its value (as Cycles' Film > Pixel Filter)",
+        items=PIXEL_FILTERS,
+        default="BLACKMAN_HARRIS",
+    )
+    filter_width: FloatProperty(
+        name="Width",
+        description="Pixel filter width in pixels: smaller is crisper, larger softer",
+        default=1.5,
+        min=0.01,
+        max=10.0,
+        soft_max=3.0,
+        subtype="PIXEL",
+    )
     use_animated_seed: BoolProperty(
         name="Animated Seed",
         description=(
@@ -178,6 +203,24 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         ),
         default=True,
     )
+    clamp_direct: FloatProperty(
+        name="Direct Light",
+        description=(
+            "Limit the direct light of each sample (0 = off). Biased: fewer fireflies, less light"
+        ),
+        default=0.0,
+        min=0.0,
+        soft_max=100.0,
+    )
+    clamp_indirect: FloatProperty(
+        name="Indirect Light",
+        description=(
+            "Limit the indirect light of each sample (0 = off). Biased: fewer fireflies, less light"
+        ),
+        default=10.0,
+        min=0.0,
+        soft_max=100.0,
+    )
     strategy: EnumProperty(
         name="Strategy",
         description="How each bounce finds light (Multiple Importance is the robust choice)",
@@ -202,13 +245,24 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
     batch_size: IntProperty(
         name="Batch Size",
         description=(
-            "Paths traced together, about 1 kB each, per thread. Larger: less overhead; "
+            "Paths traced together, about 0.2 kB each, per thread. Larger: less overhead; "
             "smaller: sooner refresh, less memory"
         ),
         default=1 << 16,
         min=1024,
         soft_max=1 << 20,
         max=1 << 24,
+    )
+    # Cycles' Performance > Memory > Tile Size: the same name, default and range.
+    tile_size: IntProperty(
+        name="Tile Size",
+        description=(
+            "Render in square tiles of this many pixels a side: memory grows with the tile, "
+            "not the image. The image does not depend on it"
+        ),
+        default=2048,
+        min=8,
+        max=8192,
     )
 
 
@@ -256,6 +310,7 @@ def preview_settings(scene) -> RenderSettings:
         max_bounces=PREVIEW_MAX_BOUNCES,
         batch_size=PREVIEW_BATCH_SIZE,
         threads=render_threads(scene.render),
+        workers="threads",  # a thumbnail cannot wait for worker processes to start
     )
 
 
@@ -263,7 +318,15 @@ def viewport_settings(scene) -> RenderSettings:
     """The scene's settings for the Rendered viewport: its own sample count, no time limit and
     no noise target (the viewport refines until Viewport Samples; a new view restarts it)."""
     settings = render_settings(scene, scene.frame_current)
-    return replace(settings, samples=scene.ember.viewport_samples, time_limit=0.0, noise_target=0.0)
+    # Threads: the view's renders share one prepared scene and restart on every edit, which
+    # worker processes (each with its own copy of the scene) would have to rebuild.
+    return replace(
+        settings,
+        samples=scene.ember.viewport_samples,
+        time_limit=0.0,
+        noise_target=0.0,
+        workers="threads",
+    )
 
 
 def viewport_pixel_size(render, preferences) -> int:
@@ -287,6 +350,10 @@ def render_settings(scene, frame: int = 0) -> RenderSettings:
         mis_power=props.beta,
         seed=max(seed, 0),
         sampler=props.sampling_pattern.lower(),
+        pixel_filter=props.pixel_filter_type.lower(),
+        filter_width=props.filter_width,
+        clamp_direct=props.clamp_direct,
+        clamp_indirect=props.clamp_indirect,
         russian_roulette=props.use_russian_roulette,
         batch_size=props.batch_size,
         threads=render_threads(scene.render),

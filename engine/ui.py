@@ -88,6 +88,32 @@ class EMBER_RENDER_PT_light_paths(EmberPanel, bpy.types.Panel):
             col.prop(props, name)
         col = layout.column()
         col.prop(props, "use_russian_roulette")
+
+
+class EMBER_RENDER_PT_light_paths_clamping(EmberPanel, bpy.types.Panel):
+    bl_label = "Clamping"
+    bl_parent_id = "EMBER_RENDER_PT_light_paths"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        props = context.scene.ember
+        col = layout.column(align=True)
+        col.prop(props, "clamp_direct")
+        col.prop(props, "clamp_indirect")
+
+
+class EMBER_RENDER_PT_light_paths_strategy(EmberPanel, bpy.types.Panel):
+    """The estimator's research controls: how each bounce finds light."""
+
+    bl_label = "Sampling Strategy"
+    bl_parent_id = "EMBER_RENDER_PT_light_paths"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        props = context.scene.ember
+        col = layout.column()
         col.prop(props, "strategy")
         sub = col.column()
         sub.active = props.strategy == "MIS"
@@ -103,7 +129,13 @@ class EMBER_RENDER_PT_film(EmberPanel, bpy.types.Panel):
 
     def draw(self, context) -> None:
         layout = split(self.layout)
-        layout.prop(context.scene.render, "film_transparent", text="Transparent")
+        props = context.scene.ember
+        col = layout.column()
+        col.prop(props, "pixel_filter_type", text="Pixel Filter")
+        sub = col.column()
+        sub.active = props.pixel_filter_type != "BOX" or props.filter_width != 1.0
+        sub.prop(props, "filter_width")
+        col.prop(context.scene.render, "film_transparent", text="Transparent")
 
 
 class EMBER_RENDER_PT_performance(EmberPanel, bpy.types.Panel):
@@ -138,6 +170,7 @@ class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
     def draw(self, context) -> None:
         layout = split(self.layout)
         layout.prop(context.scene.ember, "batch_size")
+        layout.prop(context.scene.ember, "tile_size")  # where Cycles shows its Tile Size
 
 
 class EMBER_RENDER_PT_performance_viewport(EmberPanel, bpy.types.Panel):
@@ -166,6 +199,8 @@ class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
 CLASSES = (
     EMBER_RENDER_PT_sampling,
     EMBER_RENDER_PT_light_paths,
+    EMBER_RENDER_PT_light_paths_clamping,
+    EMBER_RENDER_PT_light_paths_strategy,
     EMBER_RENDER_PT_film,
     EMBER_RENDER_PT_performance,
     EMBER_RENDER_PT_performance_threads,

@@ -29,7 +29,7 @@ from .lights import DISTANT
 from .mis import mis_weight
 from .prepare import PreparedScene
 from .sampler import unit_f32
-from .state import THROUGH, PathState, SurfaceInteraction
+from .state import BOUNCE, THROUGH, PathState, SurfaceInteraction, count_of
 from .vec import ALL, F32, dot, gather, max3, normalize, scatter, scatter_add, select
 
 # Largest sample value kept: squares up to 1e200 summed over 1e100 samples stay finite (film.py).
@@ -61,8 +61,13 @@ class Outputs:
     cost (rays each item cast) is kept only when asked for (adaptive sampling weighs pixels by
     it); the ray counts per kind always."""
 
-    def __init__(self, n: int, track_cost: bool, holdout: bool = False) -> None:
+    def __init__(self, n: int, track_cost: bool, clamp: tuple[float, float] = (0.0, 0.0),
+                 holdout: bool = False) -> None:  # fmt: skip
         self.radiance = np.zeros((3, n))
+        # Cycles' Clamp Direct / Indirect (film_clamp_light): a contribution whose R + G + B
+        # exceeds 3 x the limit is scaled down to it; direct = found at the camera's vertex
+        # (bounce 0), indirect = the rest. Limits in kernel units; 0 = off.
+        self.clamp = tuple(3.0 * c if c > 0 else np.inf for c in clamp)
         # 1 minus what camera paths see through: escapes (weighted by the throughput straight
         # passes leave) and holdouts; `holdout` keeps the latter apart (the engine's
         # transparent film removes the world from escapes only).
@@ -73,8 +78,13 @@ class Outputs:
         self.cost = np.zeros(n) if track_cost else None
         self.rays = {"camera": 0, "bounce": 0, "shadow": 0, "light_geometry": 0}
 
-    def add(self, item: np.ndarray, contribution: np.ndarray) -> None:
-        """Add (3, N) float64 radiance to items (distinct within one call: one lane each)."""
+    def add(self, item: np.ndarray, contribution: np.ndarray, bounce: np.ndarray) -> None:
+        """Add (3, N) float64 radiance found after `bounce` scatters (Cycles' bounce: straight
+        passes not counted) to items (distinct within one call: one lane each)."""
+        if self.clamp != (np.inf, np.inf):
+            limit = np.where(bounce == 0, *self.clamp)
+            total = np.abs(contribution).sum(axis=0)
+            contribution = contribution * np.minimum(1.0, limit / np.maximum(total, 1e-300))
         scatter_add(self.radiance, item, contribution)
 
     def count(self, kind: str, item: np.ndarray) -> None:
@@ -83,14 +93,21 @@ class Outputs:
             self.cost[item] += 1.0
 
 
+def bounce_of(state, lanes) -> np.ndarray:
+    """(N,) Cycles' bounce count of lanes of a PathState or SurfaceInteraction."""
+    return count_of(select(state.counts, lanes), BOUNCE)
+
+
 def trace_batch(
     ps: PreparedScene, pixel: np.ndarray, sample: np.ndarray, track_cost: bool = False
 ) -> BatchResult:
     """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data."""
     n = pixel.shape[0]
-    out = Outputs(n, track_cost, ps.has_holdout)
+    st = ps.settings
+    clamp = (st.clamp_direct / ps.radiance_scale, st.clamp_indirect / ps.radiance_scale)
+    out = Outputs(n, track_cost, clamp, ps.has_holdout)
     lanes = min(n, LANES)
-    seeds = ps.sampler.pixel_seeds(pixel)
+    seeds = ps.sampler.pixel_seeds(ps.scene.camera.frame_pixel(pixel))
     rev = ps.sampler.reversed_samples(sample)
     paths, started = PathState.empty(), 0
     while True:
@@ -174,7 +191,7 @@ def add_light_hits(ps: PreparedScene, paths: PathState, t_surface, out: Outputs,
                 )
             lanes = lanes[hit]
             w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
-            out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w)
+            out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w, bounce_of(paths, lanes))
 
 
 def _area_light_hits(ps, paths, t_surface, camera, out, travelled) -> None:
@@ -203,7 +220,7 @@ def _area_light_hits(ps, paths, t_surface, camera, out, travelled) -> None:
     visible = (cos_l > 0) & (~camera[lanes] | ps.light_camera_visible[lp])
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf) * visible
     le = gather(ps.light_radiance, lp)
-    out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w)
+    out.add(paths.item[lanes], gather(paths.beta, lanes) * le * w, bounce_of(paths, lanes))
 
 
 def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Outputs) -> None:
@@ -232,7 +249,7 @@ def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Out
         # Blender hides the sun's disk from camera rays unless visible_camera is on.
         w = w * (~camera | suns.camera_visible[s])
         le += suns.emission[:, s : s + 1] * w
-    out.add(paths.item[lanes], gather(paths.beta, lanes) * le)
+    out.add(paths.item[lanes], gather(paths.beta, lanes) * le, bounce_of(paths, lanes))
 
 
 def emission_weight(ps: PreparedScene, prev_pdf, prev_delta, pdf_light) -> np.ndarray:
@@ -309,7 +326,7 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
     pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), dist, cos_o)
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
     le = gather(ps.emission, si.mat[sel])
-    out.add(si.item[sel], gather(si.beta, sel) * le * w)
+    out.add(si.item[sel], gather(si.beta, sel) * le * w, bounce_of(si, sel))
 
 
 def russian_roulette(ps: PreparedScene, si: SurfaceInteraction):
@@ -382,7 +399,7 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
     w = np.where(unblocked, 1 / ls.pdf, 0).astype(F32)
     if ps.settings.strategy == "mis":
         w *= np.where(ls.is_delta, F32(1), mis_weight(ls.pdf, pdf_bsdf, ps.mis_power))
-    out.add(si.item, si.beta * f * ls.le * w)
+    out.add(si.item, si.beta * f * ls.le * w, bounce_of(si, ALL))
 
 
 def shadow_rays_clear(ps: PreparedScene, si, ls, usable: np.ndarray) -> np.ndarray:

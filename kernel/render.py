@@ -21,17 +21,17 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import replace
 
 import numpy as np
 
 from .adaptive import DecisionCancelled, Moments, allocation_from_pilot, samples_to_add
-from .film import Film
-from .integrator import trace_batch
+from .film import Film, FilmLayout
 from .prepare import PreparedScene
 from .scene import Scene
 from .settings import RenderSettings
+from .workers import batch_executor
 
 BARRIER = None  # work-stream marker: wait until every batch so far is splatted
 # Largest factor by which the image's samples grow in one adaptive round: the prediction of k
@@ -40,12 +40,19 @@ GROWTH = 4.0
 STOP_POLL_SECONDS = 0.05  # how often a cancel is checked while a batch traces
 
 
+# The pilot's odd half feeds adaptive.py's cross-validation, which reads its moments only.
+PILOT_HALF_LAYOUT = FilmLayout(alpha=False, depth=False, normal=False, cost=False)
+KERNEL_LAYOUT = FilmLayout(cost=False)
+
+
 class Renderer:
     """Prepare once, then iterate `passes()` for progressive films.
 
     prepared: a PreparedScene of this scene to reuse instead of building one (typically
     `other.with_camera(scene.camera)`, as the viewport does for view moves and resolutions).
-    track_cost: fill film.cost_sum (rays per sample); by default only with a noise target.
+    layout: the accumulators the film keeps (default: every pass but the rays per sample,
+    whose count costs a scatter per ray kind); adaptive sampling adds the per-pixel second
+    moment and costs it needs.
     """
 
     def __init__(
@@ -53,21 +60,20 @@ class Renderer:
         scene: Scene,
         settings: RenderSettings,
         prepared: PreparedScene | None = None,
-        track_cost: bool | None = None,
+        layout: FilmLayout = KERNEL_LAYOUT,
     ) -> None:
         t0 = time.perf_counter()
         self.scene = scene
         self.settings = settings
         self.prepared = PreparedScene(scene, settings) if prepared is None else prepared
         rows, cols = scene.camera.film_shape
-        self.film = Film(rows, cols)
         self.adaptive = settings.noise_target > 0
-        # Rays per sample of each pixel (film.cost_sum): adaptive sampling weighs pixels by it;
-        # otherwise only on request (benchmarks), as counting it is a scatter per ray kind.
-        self.track_cost = self.adaptive if track_cost is None else track_cost
+        self.film = Film(rows, cols, film_layout(layout, settings))
+        # Rays per sample of each pixel (film.cost_sum), when the layout keeps them.
+        self.track_cost = self.film.cost_sum is not None
         # The odd-indexed half of the pilot, for adaptive.py's cross-validation.
         self.pilot = min(settings.adaptive_min_samples, settings.samples)
-        self.pilot_half = Film(rows, cols) if self.adaptive else None
+        self.pilot_half = Film(rows, cols, PILOT_HALF_LAYOUT) if self.adaptive else None
         self._stop_requested: Callable[[], bool] = lambda: False  # set by passes()
         self.film.stats["prepare_seconds"] = time.perf_counter() - t0
 
@@ -142,56 +148,36 @@ class Renderer:
             self.prepared.close()
             return
         work = self._adaptive_work() if self.adaptive else self._uniform_work()
-        inflight: deque = deque()
-        waiting = False  # at a barrier: submit nothing until the in-flight batches are splatted
-        pool = self._pool = ThreadPoolExecutor(st.threads)
-
-        def submit() -> None:
-            nonlocal waiting
-            if st.time_limit and time.perf_counter() - t0 >= st.time_limit:
-                return
-            if waiting:
-                if inflight:
-                    return
-                waiting = False
-            nxt = next(work, False)
-            if nxt is BARRIER:
-                waiting = True
-                submit()
-            elif nxt is not False:
-                inflight.append(pool.submit(trace_batch, self.prepared, *nxt, self.track_cost))
+        pool = self._pool = batch_executor(self.prepared, st, self.track_cost)
+        feed = _Feeder(work, pool, t0 + st.time_limit if st.time_limit else None)
 
         def stop_requested() -> bool:
             return should_stop is not None and bool(should_stop())
 
         self._stop_requested = stop_requested  # the adaptive decisions poll it too
-
-        for _ in range(st.threads):
-            submit()
+        feed.refill(st.threads)
         try:
-            while inflight:
-                res = _wait(inflight[0], stop_requested)
+            while feed.inflight:
+                res = _wait(feed.inflight[0], stop_requested)
                 if res is None:
                     break  # cancelled while a batch was tracing: drop it, keep the film
-                # The finished batch stays in `inflight` until splatted, so a barrier reached by
+                # The finished batch stays in flight until splatted, so a barrier reached by
                 # this submit waits for it: the next round's decisions must see its samples.
-                if not waiting:
-                    submit()  # keep the workers busy while this batch is splatted
+                if not feed.waiting:
+                    feed.submit()  # keep the workers busy while this batch is splatted
                 self._splat(res)
                 self._update_stats(res, time.perf_counter() - t0)
-                inflight.popleft()
-                while len(inflight) < st.threads:
-                    before = len(inflight)
-                    submit()  # refill, e.g. once a barrier has cleared
-                    if len(inflight) == before:
-                        break
+                feed.inflight.popleft()
+                feed.refill(st.threads)  # e.g. once a barrier has cleared
                 yield self.film
                 if stop_requested():
                     break
         finally:
             # Never wait for batches still tracing: a cancel returns within one poll. They finish
             # in the background holding their own references to the prepared scene.
-            pool.shutdown(wait=False, cancel_futures=True)
+            pool.shutdown(wait=False)
+            # should_stop may refer back to this renderer (a tile's does): no cycle through it.
+            self._stop_requested = lambda: False
         self.film.stats["rel_rmse_estimate"] = self.film.relative_rmse_estimate()
         self.prepared.close()
 
@@ -247,6 +233,52 @@ class Renderer:
         s["rays_per_second"] = total_rays / max(seconds, 1e-9)
 
 
+class _Feeder:
+    """Submits the work stream's batches to the pool until `deadline` (perf_counter(), None
+    for none); after a BARRIER, nothing until the batches in flight are splatted. A class, not
+    a closure that calls itself at a barrier: such a closure refers to itself, a cycle that kept
+    the renderer's film alive until Python's cycle collector ran (large arrays do not prompt
+    it: a tiled 8K render kept every tile's film, +0.6 GB)."""
+
+    def __init__(self, work, pool, deadline: float | None) -> None:
+        self.work, self.pool, self.deadline = work, pool, deadline
+        self.inflight: deque = deque()
+        self.waiting = False  # at a barrier
+
+    def submit(self) -> None:
+        """Submit the next batch, if the time, the work and a barrier allow."""
+        while True:
+            if self.deadline is not None and time.perf_counter() >= self.deadline:
+                return
+            if self.waiting:
+                if self.inflight:
+                    return
+                self.waiting = False
+            nxt = next(self.work, False)
+            if nxt is BARRIER:
+                self.waiting = True
+                continue
+            if nxt is not False:
+                self.inflight.append(self.pool.submit(*nxt))
+            return
+
+    def refill(self, threads: int) -> None:
+        """Submit until a batch is in flight per thread, or nothing more may be submitted."""
+        while len(self.inflight) < threads:
+            before = len(self.inflight)
+            self.submit()
+            if len(self.inflight) == before:
+                return
+
+
+def film_layout(layout: FilmLayout, settings: RenderSettings) -> FilmLayout:
+    """`layout` plus what the stopping rules read: adaptive sampling decides from every
+    pixel's second moment and its rays per sample."""
+    if settings.noise_target > 0:
+        return replace(layout, cost=True, moments="all")
+    return layout
+
+
 def _wait(future, stop_requested: Callable[[], bool]):
     """The batch's result, or None as soon as stop_requested() turns true (polled every 50 ms)."""
     while True:
@@ -272,11 +304,11 @@ def render(
     scene: Scene,
     settings: RenderSettings | None = None,
     should_stop: Callable[[], bool] | None = None,
-    track_cost: bool | None = None,
+    layout: FilmLayout = KERNEL_LAYOUT,
 ) -> Film:
     """Render `scene` to completion, or until should_stop() or the time limit; return the film
-    (track_cost: see Renderer)."""
-    renderer = Renderer(scene, settings or RenderSettings(), track_cost=track_cost)
+    (layout: see Renderer)."""
+    renderer = Renderer(scene, settings or RenderSettings(), layout=layout)
     for _ in renderer.passes(should_stop):
         pass
     return renderer.film

@@ -18,6 +18,8 @@ from typing import Literal
 Strategy = Literal["mis", "nee", "bsdf"]
 Pattern = Literal["sobol", "independent"]
 RouletteRule = Literal["pbrt", "cycles"]
+Workers = Literal["auto", "threads", "processes"]
+PixelFilterKind = Literal["box", "gaussian", "blackman_harris"]
 Heuristic = Literal["power", "balance"]
 LightSampling = Literal["solid_angle", "area"]
 BOUNCE_LIMITS = (
@@ -41,10 +43,19 @@ class RenderSettings:
     sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
     max_bounces, diffuse_bounces, glossy_bounces, transmission_bounces: bounce limits, total and
         per type, counted as in Cycles (see above); transparent_max_bounces: transparent passes.
+    pixel_filter / filter_width: the film's pixel filter and its width in pixels (camera.py;
+        Cycles defaults to Blackman-Harris 1.5, the kernel to the box of width 1).
+    clamp_direct / clamp_indirect: Cycles' Clamp Direct / Indirect (0 = off, the kernel's
+        default; Cycles' is 0 and 10): each contribution's R + G + B is limited to 3x the value,
+        direct ones (found at the camera's vertex) and indirect ones apart. Biased: removes
+        fireflies at the cost of energy.
     russian_roulette: terminate low-throughput paths after `rr_min_depth` reflections (unbiased),
         surviving with min(1, max throughput) ("pbrt") or its square root ("cycles").
-    batch_size: paths traced together; bounds memory (about 1 kB per path).
-    threads: worker threads; each traces whole batches (numpy and embree release the GIL).
+    batch_size: paths traced together; bounds memory (190 bytes a path measured at 65536 paths,
+        benchmarks/memory.py).
+    threads: how many batches trace at once, on threads of this process or worker processes.
+    workers: "threads", "processes" (each with its own copy of the scene: scales past the GIL,
+        costs a start-up of about half a second), or "auto" (workers.py says when).
     time_limit: seconds; no new batch starts after it (0 = none). The film keeps what is done.
     noise_target: relative RMSE the whole image should reach (0 = off; Film.relative_rmse_estimate
         measures it). Samples then go where they reduce it most, up to `samples` per pixel
@@ -66,6 +77,10 @@ class RenderSettings:
     light_sampling: LightSampling = "solid_angle"
     seed: int = 0
     sampler: Pattern = "sobol"
+    pixel_filter: PixelFilterKind = "box"
+    filter_width: float = 1.0
+    clamp_direct: float = 0.0
+    clamp_indirect: float = 0.0
     russian_roulette: bool = True
     # Chosen by efficiency, 1 / (time x relMSE), at 64 spp with Sobol on the Cornell boxes and
     # a closed emissive room (large light, small lights, room; lower is better, relative to
@@ -75,6 +90,7 @@ class RenderSettings:
     rr_rule: RouletteRule = "cycles"
     batch_size: int = 1 << 16
     threads: int = 2
+    workers: Workers = "auto"
     time_limit: float = 0.0
     noise_target: float = 0.0
     adaptive_min_samples: int = 16
@@ -97,10 +113,16 @@ class RenderSettings:
             raise ValueError("mis_power must be in (0, 16]")
         if self.sampler not in ("sobol", "independent"):
             raise ValueError(f"sampler must be 'sobol' or 'independent', not {self.sampler!r}")
+        if self.workers not in ("auto", "threads", "processes"):
+            raise ValueError(
+                f"workers must be 'auto', 'threads' or 'processes', not {self.workers!r}"
+            )
         if self.rr_rule not in ("pbrt", "cycles"):
             raise ValueError(f"rr_rule must be 'pbrt' or 'cycles', not {self.rr_rule!r}")
         if self.batch_size < 1 or self.threads < 1:
             raise ValueError("batch_size and threads must be >= 1")
+        if not (self.clamp_direct >= 0 and self.clamp_indirect >= 0):
+            raise ValueError("clamp_direct and clamp_indirect must be >= 0 (0 = off)")
         if self.time_limit < 0:
             raise ValueError("time_limit must be >= 0 (0 = no limit)")
         if self.noise_target < 0:

@@ -1,8 +1,10 @@
 """Very high sample counts and repeated renders (issue 5).
 
-- Film accumulators are float64: 1e6 samples of a constant average to the constant within 1e-9
-  relative (measured 1e-12), directly through Film.splat and through a render of the BSDF
-  furnace, where every sample is exactly Le (1 + rho) at max_bounces = 0.
+- Radiance sums are float64 in every film layout: 1e6 samples of a constant average to the
+  constant within 1e-9 relative (measured 1e-12), directly through Film.splat (also into the
+  leanest film, sums and a uint32 count) and through a render of the BSDF furnace, where every
+  sample is exactly Le (1 + rho) at max_bounces = 0. Alpha is summed in float32, exact for its
+  per-sample 0 or 1 up to 2^24 samples.
 - The variance of the mean comes from sum and sum of squares (film.py), so rounding puts a
   floor under it: 1e6 samples of a constant report a per-sample relative spread of up to
   1.7e-6 (measured over ten constants; 0 for some). Spreads of 1e-4 and more are estimated
@@ -20,6 +22,7 @@ from __future__ import annotations
 import gc
 import sys
 import threading
+import weakref
 
 import numpy as np
 import pytest
@@ -28,9 +31,11 @@ from direct_scenes import assert_finite_film
 from ember.kernel import (
     AreaLights,
     Film,
+    FilmLayout,
     Renderer,
     RenderSettings,
     Scene,
+    TiledRender,
     render,
     scenes,
 )
@@ -55,6 +60,16 @@ def test_a_million_samples_of_a_constant_average_to_it(value: float) -> None:
     np.testing.assert_allclose(film.mean(), value, rtol=1e-9, atol=0)
     # The variance of a constant is rounding only: a relative spread below 1e-5 (see above).
     assert film.variance().max() <= (1e-5 * value) ** 2 / N
+
+
+def test_a_million_samples_into_the_leanest_film() -> None:
+    """Sums, a uint32 count and the float32 alpha sum; no second moment (FilmLayout)."""
+    layout = FilmLayout(alpha=True, depth=False, normal=False, cost=False, moments="none")
+    film = Film(1, 1, layout)
+    splat_constant(film, 0.1, N, 1)
+    assert film.count[0] == N and film.count.dtype == np.uint32
+    np.testing.assert_allclose(film.mean(), 0.1, rtol=1e-9, atol=0)
+    assert film.alpha_sum[0] == N and film.alpha()[0, 0] == 1.0  # exact in float32
 
 
 def test_a_million_samples_over_many_pixels() -> None:
@@ -134,6 +149,34 @@ def test_repeated_renders_do_not_leak() -> None:
     # show. Allocator noise on a shared machine stays well under this bound.
     assert growth < 32 * 2**20, f"RSS grew {growth / 2**20:.1f} MB over 40 renders"
     assert threading.active_count() <= threads, (threading.active_count(), threads)
+
+
+@pytest.mark.parametrize("noise_target", [0.0, 0.3])
+def test_a_finished_render_frees_its_film_without_the_cycle_collector(noise_target) -> None:
+    """Reference counting alone frees a renderer's film once the caller drops it: Python's cycle
+    collector runs on object counts, which a few large arrays do not prompt, so a cycle through
+    a renderer kept every tile's film of a tiled 8K render alive (+0.6 GB). Also for a tile,
+    whose stop poll refers back to it, and with adaptive sampling's barriers."""
+    scene = scenes.cornell_box(resolution=16)
+    st = RenderSettings(samples=32, noise_target=noise_target, adaptive_min_samples=8)
+    gc.collect()
+    gc.disable()
+    try:
+        renderer = Renderer(scene, st)
+        passes = sum(1 for _ in renderer.passes())  # (a loop variable would hold the film)
+        renderer.wait_idle()
+        film = weakref.ref(renderer.film)
+        del renderer
+        assert passes and film() is None
+        tiled = TiledRender(scene, st, 8)
+        for tile in tiled.tiles():
+            passes = sum(1 for _ in tile.passes(lambda: False))
+            tile.renderer.wait_idle()
+            film = weakref.ref(tile.film)
+        del tile
+        assert passes and film() is None
+    finally:
+        gc.enable()
 
 
 def test_rejected_samples_are_counted_and_never_written(monkeypatch) -> None:

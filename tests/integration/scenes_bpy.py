@@ -237,6 +237,15 @@ def world_only(scene, colour=(0.4, 0.55, 0.8), strength: float = 1.0, resolution
     return objs
 
 
+def box_filter(scene) -> None:
+    """The kernel's defaults where Ember's follow Cycles': the box pixel filter of width 1
+    (Cycles: Blackman-Harris 1.5) and no clamping (Cycles: Clamp Indirect 10), so renders through
+    Blender compare with the kernel's, pixel by pixel."""
+    e = scene.ember
+    e.pixel_filter_type, e.filter_width = "BOX", 1.0
+    e.clamp_direct = e.clamp_indirect = 0.0
+
+
 def depsgraph():
     """The evaluated depsgraph of the current view layer (a viewport-mode depsgraph)."""
     return bpy.context.evaluated_depsgraph_get()
