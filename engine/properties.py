@@ -12,7 +12,14 @@ from __future__ import annotations
 from dataclasses import replace
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
 
 from ..kernel import RenderSettings
 from ..kernel.settings import BOUNCE_LIMITS
@@ -264,6 +271,14 @@ class EmberSceneSettings(bpy.types.PropertyGroup):
         min=8,
         max=8192,
     )
+    scheduler: StringProperty(
+        name="Scheduler",
+        description=(
+            "Render on a Dask cluster: tcp://HOST:PORT of its scheduler, or local:N for N "
+            "worker processes here (empty = this process)"
+        ),
+        default="",
+    )
 
 
 def _update_render_passes(self, context) -> None:
@@ -285,6 +300,22 @@ class EmberViewLayerSettings(bpy.types.PropertyGroup):
         ),
         default=False,
         update=_update_render_passes,
+    )
+
+
+class EmberWorldSettings(bpy.types.PropertyGroup):
+    """Ember's settings of one world (`world.ember`)."""
+
+    map_resolution: IntProperty(
+        name="Map Resolution",
+        description=(
+            "Width of the map a Sky Texture or other world graph is rendered to before it "
+            "lights the scene"
+        ),
+        default=1024,
+        min=64,
+        soft_max=4096,
+        max=16384,
     )
 
 
@@ -384,7 +415,7 @@ def move_legacy_threads(*args) -> None:
             )
 
 
-CLASSES = (EmberSceneSettings, EmberViewLayerSettings)
+CLASSES = (EmberSceneSettings, EmberViewLayerSettings, EmberWorldSettings)
 
 
 def register() -> None:
@@ -392,12 +423,14 @@ def register() -> None:
         bpy.utils.register_class(cls)
     bpy.types.Scene.ember = PointerProperty(type=EmberSceneSettings, name="Ember")
     bpy.types.ViewLayer.ember = PointerProperty(type=EmberViewLayerSettings, name="Ember")
+    bpy.types.World.ember = PointerProperty(type=EmberWorldSettings, name="Ember")
     bpy.app.handlers.load_post.append(move_legacy_threads)
 
 
 def unregister() -> None:
     if move_legacy_threads in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.remove(move_legacy_threads)
+    del bpy.types.World.ember
     del bpy.types.ViewLayer.ember
     del bpy.types.Scene.ember
     for cls in reversed(CLASSES):

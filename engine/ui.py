@@ -173,6 +173,18 @@ class EMBER_RENDER_PT_performance_memory(EmberPanel, bpy.types.Panel):
         layout.prop(context.scene.ember, "tile_size")  # where Cycles shows its Tile Size
 
 
+class EMBER_RENDER_PT_performance_distributed(EmberPanel, bpy.types.Panel):
+    """Final renders on a Dask cluster (engine/distributed.py)."""
+
+    bl_label = "Distributed"
+    bl_parent_id = "EMBER_RENDER_PT_performance"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        layout.prop(context.scene.ember, "scheduler")
+
+
 class EMBER_RENDER_PT_performance_viewport(EmberPanel, bpy.types.Panel):
     bl_label = "Viewport"
     bl_parent_id = "EMBER_RENDER_PT_performance"
@@ -196,6 +208,20 @@ class EMBER_VIEW_LAYER_PT_passes(EmberPanel, bpy.types.Panel):
         col.prop(view_layer.ember, "use_pass_noise")
 
 
+class EMBER_WORLD_PT_settings(EmberPanel, bpy.types.Panel):
+    bl_label = "Settings"
+    bl_context = "world"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context) -> bool:
+        return context.engine in cls.COMPAT_ENGINES and context.world is not None
+
+    def draw(self, context) -> None:
+        layout = split(self.layout)
+        layout.prop(context.world.ember, "map_resolution")
+
+
 CLASSES = (
     EMBER_RENDER_PT_sampling,
     EMBER_RENDER_PT_light_paths,
@@ -205,8 +231,10 @@ CLASSES = (
     EMBER_RENDER_PT_performance,
     EMBER_RENDER_PT_performance_threads,
     EMBER_RENDER_PT_performance_memory,
+    EMBER_RENDER_PT_performance_distributed,
     EMBER_RENDER_PT_performance_viewport,
     EMBER_VIEW_LAYER_PT_passes,
+    EMBER_WORLD_PT_settings,
 )
 
 

@@ -224,16 +224,17 @@ def _area_light_hits(ps, paths, t_surface, camera, out, travelled) -> None:
 
 
 def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Outputs) -> None:
-    """World and soft-sun radiance for rays that leave the scene (each light its own MIS);
-    camera paths that escape leave the pixel's alpha by their throughput (1 for a camera ray
-    that meets nothing)."""
+    """World, environment and soft-sun radiance for rays that leave the scene (each light its
+    own MIS); camera paths that escape leave the pixel's alpha by their throughput (1 for a
+    camera ray that meets nothing)."""
     if lanes.size == 0:
         return
     camera = surface.is_camera_path(paths.counts[lanes])
     if camera.any():
         through = lanes[camera]
         out.alpha[paths.item[through]] -= gather(paths.beta, through).mean(axis=0)
-    if not (ps.world.present or ps.soft_suns.size):
+    env = ps.environment
+    if not (ps.world.present or env is not None or ps.soft_suns.size):
         return
     d = gather(paths.d, lanes)
     le = np.zeros((3, lanes.size))
@@ -241,6 +242,8 @@ def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Out
     if ps.world.present:
         pdf = np.full(lanes.size, F32(ps.world.pdf()))
         le += ps.world.radiance * emission_weight(ps, prev_pdf, prev_delta, pdf)
+    if env is not None:
+        le += env.radiance(d) * emission_weight(ps, prev_pdf, prev_delta, env.pdf(d))
     suns = ps.lights.suns
     for s in ps.soft_suns:
         inside, pdf = suns.escaped(s, d)
