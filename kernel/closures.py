@@ -103,6 +103,8 @@ class ClosureTable:
         self.view_kind = _rows(c.view_kind).astype(np.int64)
         self.view_param = _rows(c.view_param).astype(F32)
         self.rotation = c.rotation.astype(F32)
+        self.texture = c.texture.astype(np.int64)
+        self.textured = bool((self.texture >= 0).any())
         self.kinds = set(np.unique(self.kind).tolist())
         self.anisotropic = bool((self.ax != self.ay).any())
 
@@ -260,11 +262,16 @@ class Shading:
         return self.sel.shape[0]
 
 
-def setup(table: ClosureTable, si, sel: np.ndarray, smooth: bool) -> Shading:
+def setup(table: ClosureTable, si, sel: np.ndarray, smooth: bool, textures=None) -> Shading:
     """The Shading of lanes `sel` of SurfaceInteraction si (`smooth`: the mesh has shading
-    normals, which the microfacet closures keep from reflecting below the surface)."""
+    normals, which the microfacet closures keep from reflecting below the surface; `textures`:
+    the scene's texture_nodes.SceneTextures, whose colours multiply textured closures)."""
     ent = entries_of(table, si.mat[sel])
     row, lane = ent.row, ent.lane
+    tint = None
+    if textures is not None and table.textured and si.b1 is not None:
+        at = sel[lane]
+        tint = textures.colours(table.texture[row], si.prim[at], si.b1[at], si.b2[at])
     ng, wo = gather(si.ng, sel), gather(si.wo, sel)
     ng_e, wo_e, ns_e = gather(ng, lane), gather(wo, lane), gather(gather(si.ns, sel), lane)
     front = si.front[sel][lane]
@@ -277,7 +284,7 @@ def setup(table: ClosureTable, si, sel: np.ndarray, smooth: bool) -> Shading:
     x, y = tangent_frame(n, tangent if table.anisotropic else None, table.rotation[row])
     wo_local = np.stack([dot(wo_e, x), dot(wo_e, y), dot(wo_e, n)])
     lobe = _lobe(table, row, kind, wo_local, front)
-    w, p = _weights(table, ent, kind, lobe, dot(wo_e, ns_e), front)
+    w, p = _weights(table, ent, kind, lobe, dot(wo_e, ns_e), front, tint)
     groups = {k: np.flatnonzero(kind == k) for k in table.kinds if k not in PASSIVE}
     m = sel.shape[0]
     psum = np.bincount(lane, p, minlength=m)
@@ -311,12 +318,15 @@ def _lobe(table: ClosureTable, row, kind, wo_local, front) -> lobes.Lobe:
     )  # fmt: skip
 
 
-def _weights(table: ClosureTable, ent: Entries, kind, lobe: lobes.Lobe, cos_ns, front):
+def _weights(table: ClosureTable, ent: Entries, kind, lobe: lobes.Lobe, cos_ns, front, tint):
     """(w (3, E) float64, p (E,) float64): each entry's evaluation weight (its closure's
-    weight, view factors, the layers above it and its energy compensation) and its sample
-    weight (Cycles: |avg(weight)| times the estimated albedo, times avg(darkening))."""
+    weight times its texture's colour `tint` when textured, view factors, the layers above it
+    and its energy compensation) and its sample weight (Cycles: |avg(weight)| times the
+    estimated albedo, times avg(darkening))."""
     row = ent.row
     base = gather(table.weight, row)
+    if tint is not None:
+        base = base * np.maximum(tint, 0)
     for slot in range(table.view_kind.shape[0]):
         vk = table.view_kind[slot, row]
         if (vk != VIEW_NONE).any():

@@ -288,6 +288,7 @@ def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1,
         np.arange(paths.size) if lanes is ALL else lanes, *path_data,
         select(paths.beta, lanes), p, ng, ns, wo, g[12], prim, t, mat,
         gather(ps.kind, mat), gather(ps.albedo, mat), front, tangent,
+        *((b1, b2) if ps.textures is not None else (None, None)),
     )  # fmt: skip
 
 

@@ -28,6 +28,7 @@ from .sampler import Sampler
 from .scene import CLOSURE_HOLDOUT, CLOSURE_TRANSPARENT, MATERIAL_CLOSURES, MATERIAL_MIRROR, Scene
 from .settings import RenderSettings
 from .surface import limits_for
+from .texture_nodes import SceneTextures
 from .textures import srgb_to_linear
 from .vec import F32
 
@@ -111,6 +112,11 @@ class PreparedScene:
         self.kinds_present = sorted({int(k) for k in self.kind[used]}) or [0]
         self.has_mirror = MATERIAL_MIRROR in self.kinds_present
         self._prepare_closures(mats)
+        self.textures = (
+            SceneTextures(mats.textures, mesh.attributes)
+            if mats.textures and self.closures is not None and self.closures.textured
+            else None
+        )
         self.within_limits = limits_for(settings, self.kinds_present, self.closures is not None)
 
         area = scene.area_lights

@@ -211,6 +211,7 @@ _CLOSURE_DEFAULTS = {
     "view_kind": (VIEW_NONE,) * VIEW_SLOTS,
     "view_param": (0.0,) * VIEW_SLOTS,
     "rotation": 0.0,
+    "texture": -1,
 }
 
 
@@ -235,6 +236,8 @@ class Closures:
         weight; 1 for the specular layer); layer_tint: (C, 3) a coat's tint over what it covers.
     view_kind, view_param: (C, 2) view-dependent factors of the weight (VIEW_*, with their
         IOR or blend), from Mix Shader factors driven by Fresnel or Layer Weight nodes.
+    texture: (C,) int32 program of `Materials.textures` whose colour multiplies the weight at
+        each shading point (a textured Base Color), or -1.
     """
 
     material: np.ndarray
@@ -254,6 +257,7 @@ class Closures:
     view_kind: np.ndarray
     view_param: np.ndarray
     rotation: np.ndarray
+    texture: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         material = _array("closures.material", self.material, np.int32, (None,))
@@ -267,7 +271,10 @@ class Closures:
             "layer_weight": (np.float64, (c,)), "layer_tint": (np.float64, (c, 3)),
             "view_kind": (np.int8, (c, VIEW_SLOTS)), "view_param": (np.float64, (c, VIEW_SLOTS)),
             "rotation": (np.float64, (c,)),
+            "texture": (np.int32, (c,)),
         }  # fmt: skip
+        if self.texture is None:
+            object.__setattr__(self, "texture", np.full(c, -1, np.int32))
         values = {"material": material}
         for name, (dtype, shape) in spec.items():
             arr = _array(f"closures.{name}", getattr(self, name), dtype, shape)
@@ -332,6 +339,7 @@ class Materials:
         by MATERIAL_CLOSURES rows).
     emission: (M, 3) float64 radiance emitted from both faces (like Blender mesh emission).
     closures: the closure table of MATERIAL_CLOSURES rows (None when there are none).
+    textures: texture node programs (kernel/texture_nodes.py) closures refer to.
     """
 
     kind: np.ndarray
@@ -339,6 +347,7 @@ class Materials:
     emission: np.ndarray
     names: tuple[str, ...] = ()
     closures: Closures | None = None
+    textures: tuple = ()
 
     def __post_init__(self) -> None:
         kind = _array("materials.kind", self.kind, np.int8, (None,))
@@ -364,6 +373,10 @@ class Materials:
                 raise SceneError("closures.material: rows outside the material table")
             if (kind[owner] != MATERIAL_CLOSURES).any():
                 raise SceneError("closures.material: closures of a material not MATERIAL_CLOSURES")
+            texture = self.closures.texture
+            if texture.size and (texture.min() < -1 or texture.max() >= len(self.textures)):
+                raise SceneError("closures.texture: programs outside materials.textures")
+        object.__setattr__(self, "textures", tuple(_texture_program(p) for p in self.textures))
         for key, val in (
             ("kind", kind),
             ("albedo", albedo),
@@ -388,6 +401,9 @@ class Mesh:
     corner_normals: (T, 3, 3) float32 unit shading normals per triangle corner, or None (flat).
     corner_tangents: (T, 3, 3) float32 tangents per triangle corner (the direction anisotropic
         closures stretch along), or None.
+    attributes: name -> (T, 3, k) float32 values per triangle corner (k = 1..4) that texture
+        programs read: "uv:<map>" (k = 2), "color:<attribute>" (RGBA), "generated" and
+        "object" coordinates (k = 3). Only those some material reads are exported.
     """
 
     vertices: np.ndarray
@@ -395,6 +411,7 @@ class Mesh:
     material_ids: np.ndarray
     corner_normals: np.ndarray | None = None
     corner_tangents: np.ndarray | None = None
+    attributes: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         v = _array("mesh.vertices", self.vertices, np.float64, (None, 3))
@@ -415,6 +432,14 @@ class Mesh:
             tan = _array("mesh.corner_tangents", self.corner_tangents, np.float32, (t, 3, 3))
             _require_finite("mesh.corner_tangents", tan)
             object.__setattr__(self, "corner_tangents", tan)
+        attributes = {}
+        for name, values in dict(self.attributes).items():
+            arr = _array(f"mesh.attributes[{name!r}]", values, np.float32, (t, 3, None))
+            if not 1 <= arr.shape[2] <= 4:
+                raise SceneError(f"mesh.attributes[{name!r}]: 1 to 4 values a corner")
+            _require_finite(f"mesh.attributes[{name!r}]", arr)
+            attributes[str(name)] = arr
+        object.__setattr__(self, "attributes", attributes)
 
     @staticmethod
     def empty() -> Mesh:
@@ -648,3 +673,28 @@ class Scene:
         world = _array("world_radiance", self.world_radiance, np.float64, (3,))
         _require_radiance("world_radiance", world)
         object.__setattr__(self, "world_radiance", tuple(float(x) for x in world))
+
+
+_TEXTURE_OPS = {"const", "attribute", "image", "checker", "mapping", "mix", "math", "invert",
+                "ramp", "gamma", "separate", "combine", "luminance", "average", "grey"}  # fmt: skip
+
+
+def _texture_program(program: dict) -> dict:
+    """A texture program (kernel/texture_nodes.py) checked for what would fail at render time:
+    unknown operations, an output that is not a register, images that are not (H, W, 3)
+    arrays of finite non-negative values."""
+    ops = [tuple(op) for op in program["ops"]]
+    images = []
+    for i, tex in enumerate(program.get("images", ())):
+        img = np.ascontiguousarray(tex["image"])
+        if img.dtype not in (np.float16, np.float32) or img.ndim != 3 or img.shape[2] != 3:
+            raise SceneError(f"texture image {i}: expected (H, W, 3) float16 or float32")
+        _require_nonnegative(f"texture image {i}", img)
+        images.append({**tex, "image": img})
+    for op in ops:
+        if op[0] not in _TEXTURE_OPS:
+            raise SceneError(f"texture program: unknown operation {op[0]!r}")
+    out = int(program["output"])
+    if not 0 <= out < len(ops):
+        raise SceneError("texture program: output is not a register")
+    return {"ops": ops, "images": images, "output": out}

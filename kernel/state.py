@@ -99,6 +99,8 @@ class SurfaceInteraction:
     albedo: np.ndarray  # (3, N) float64 base colour (reflectance), the BSDF's input
     front: np.ndarray  # (N,) bool: wo is on the side of the triangle's right-hand normal
     tangent: np.ndarray | None = None  # (3, N) float32 mesh tangent (anisotropic closures)
+    b1: np.ndarray | None = None  # (N,) float32 barycentrics of corners 1 and 2 (textures)
+    b2: np.ndarray | None = None
 
     @property
     def size(self) -> int:

@@ -106,7 +106,7 @@ def shading_of(ps, si, lanes: np.ndarray | None = None) -> closures.Shading | No
     sel = np.flatnonzero(si.kind == MATERIAL_CLOSURES) if lanes is None else lanes
     if sel.size == 0:
         return None
-    return closures.setup(ps.closures, si, sel, ps.normals is not None)
+    return closures.setup(ps.closures, si, sel, ps.normals is not None, ps.textures)
 
 
 def add_holdouts(ps, si, out) -> None:

@@ -152,7 +152,8 @@ def _walk_instances(
             continue
         data = meshes.geometry(obj)
         before = meshes.placements
-        meshes.add(data, np.array(inst.matrix_world), object_materials(obj, obj.data), obj.name)
+        meshes.add(data, np.array(inst.matrix_world), object_materials(obj, obj.data), obj.name,
+                   obj)  # fmt: skip
         if meshes.placements > before:
             counts["objects"].add(obj.original.name_full)
 

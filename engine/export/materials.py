@@ -26,6 +26,7 @@ from ...kernel.scene import (
     Closures,
 )
 from ...kernel.shaders import WEIGHT_CUTOFF
+from ...kernel.texture_nodes import attribute_names
 from .report import ExportWarnings
 from .shader_graph import DEFAULT_GREY, NodeEvaluator, ShaderSum, _rgb, active_link
 
@@ -46,7 +47,7 @@ def uses_node_tree(idblock) -> bool:
 
 def evaluate_material(material) -> tuple[int, np.ndarray, np.ndarray, list[dict], list[str]]:
     """(kind, albedo (3,), emission (3,), closure rows, notes) for one Blender material."""
-    ev = NodeEvaluator()
+    ev = NodeEvaluator(material.name)
     if not uses_node_tree(material):
         shader = ShaderSum(emission=np.zeros(3))
         kind, albedo = MATERIAL_DIFFUSE, np.clip(_rgb(material.diffuse_color), 0, 1)
@@ -90,13 +91,14 @@ def _classify(rows: list[dict], ev: NodeEvaluator) -> tuple[int, np.ndarray, lis
     MATERIAL_MIRROR, anything else MATERIAL_CLOSURES with its rows."""
     rows = _drop_empty([{**r, "weight": np.maximum(np.nan_to_num(r["weight"]), 0.0)}
                         for r in rows])  # fmt: skip
-    if all(r["kind"] == CLOSURE_DIFFUSE and _plain(r) for r in rows):
+    textured = any("program" in r for r in rows)
+    if not textured and all(r["kind"] == CLOSURE_DIFFUSE and _plain(r) for r in rows):
         albedo = sum((r["weight"] for r in rows), np.zeros(3))
         if (albedo > 1.0).any():
             ev.note(f"albedo {np.round(albedo, 3).tolist()} clamped to [0, 1]")
             albedo = np.minimum(albedo, 1.0)
         return MATERIAL_DIFFUSE, albedo, []
-    if len(rows) == 1 and _is_mirror(rows[0]):
+    if not textured and len(rows) == 1 and _is_mirror(rows[0]):
         return MATERIAL_MIRROR, np.minimum(rows[0]["weight"], 1.0), []
     return MATERIAL_CLOSURES, np.zeros(3), rows
 
@@ -136,13 +138,32 @@ class MaterialTable:
         self.names: list[str] = []
         self.notes: list[list[str]] = []
         self._rows: dict[int, int] = {}
+        self.programs: list[dict] = []  # texture programs (kernel/texture_nodes.py)
+
+    def _program_index(self, program: dict) -> int:
+        for i, known in enumerate(self.programs):
+            if known is program:  # one program per textured input; Mix copies share it
+                return i
+        self.programs.append(program)
+        return len(self.programs) - 1
+
+    def attribute_names(self, rows) -> set[str]:
+        """The mesh attributes the texture programs of material rows `rows` read."""
+        used = {int(c["texture"]) for c in self.closures
+                if c.get("texture", -1) >= 0 and c["material"] in rows}  # fmt: skip
+        return set().union(*(attribute_names(self.programs[i]) for i in used))
 
     def _append(self, name: str, kind: int, albedo, emission, rows, notes: list[str]) -> int:
         index = len(self.kind)
         self.kind.append(kind)
         self.albedo.append(np.asarray(albedo, np.float64))
         self.emission.append(np.asarray(emission, np.float64))
-        self.closures += [{**r, "material": index} for r in rows]
+        for r in rows:
+            r = {**r, "material": index}
+            program = r.pop("program", None)
+            if program is not None:
+                r["texture"] = self._program_index(program)
+            self.closures.append(r)
         self.names.append(name)
         self.notes.append(notes)
         return index
@@ -176,4 +197,5 @@ class MaterialTable:
             np.array(self.emission),
             tuple(self.names),
             closures,
+            tuple(self.programs),
         )

@@ -34,6 +34,7 @@ class MeshData:
     # the N normals, then gather: cheaper than transforming T x 3 corner normals.
     normals: np.ndarray | None
     normal_index: np.ndarray | None
+    corners: np.ndarray | None = None  # (T, 3) int32 loop (corner) of each triangle corner
 
     @property
     def triangle_count(self) -> int:
@@ -74,7 +75,65 @@ def read_mesh(mesh) -> MeshData:
         mesh.corner_normals.foreach_get("vector", normals)
         normals, normal_index = normals.reshape(-1, 3), corners
     # FACE: flat everywhere, the kernel uses the geometric normal.
-    return MeshData(positions, triangles, slots, np.unique(slots), normals, normal_index)
+    return MeshData(positions, triangles, slots, np.unique(slots), normals, normal_index, corners)
+
+
+def read_attributes(mesh, data: MeshData, names: set[str]) -> dict[str, np.ndarray]:
+    """(T, 3, k) float32 per-corner values of the attributes texture programs read (names as
+    kernel.Mesh.attributes has them; "any:<name>" is a UV map, a colour attribute or a
+    vector attribute of that name). One a mesh lacks is left out: the kernel reads 0, as
+    Cycles does for a missing attribute."""
+    out = {}
+    for name in sorted(names):
+        values = _corner_values(mesh, data, name)
+        if values is not None:
+            values = np.nan_to_num(np.asarray(values, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            out[name] = np.ascontiguousarray(values)
+    return out
+
+
+def _corner_values(mesh, data: MeshData, name: str) -> np.ndarray | None:
+    kind, _, label = name.partition(":")
+    if name == "object":
+        return data.positions[data.triangles]
+    if name == "generated":  # Cycles' mesh_texture_space: (co - loc) / size * 0.5 + 0.5
+        loc = np.asarray(mesh.texspace_location, np.float64)
+        size = np.asarray(mesh.texspace_size, np.float64)
+        inv = np.where(size != 0, 0.5 / np.where(size != 0, size, 1), 0)
+        return (data.positions[data.triangles] - loc) * inv + 0.5
+    if kind in ("uv", "any"):
+        layer = _uv_layer(mesh, label, kind == "uv")
+        if layer is not None:
+            uv = np.empty(len(mesh.loops) * 2, np.float32)
+            layer.uv.foreach_get("vector", uv)
+            return uv.reshape(-1, 2)[data.corners]
+    if kind in ("color", "any"):
+        attr = _colour_attribute(mesh, label, kind == "color")
+        if attr is not None:
+            rgba = np.empty(len(attr.data) * 4, np.float32)
+            attr.data.foreach_get("color", rgba)  # scene linear, byte colours decoded
+            index = data.corners if attr.domain == "CORNER" else data.triangles
+            return rgba.reshape(-1, 4)[index]
+    return None
+
+
+def _uv_layer(mesh, label: str, default_to_render: bool):
+    if label:
+        return mesh.uv_layers.get(label)
+    if not default_to_render:
+        return None
+    return next((layer for layer in mesh.uv_layers if layer.active_render), None)
+
+
+def _colour_attribute(mesh, label: str, default_to_render: bool):
+    attrs = mesh.color_attributes
+    if label:
+        attr = attrs.get(label)
+    elif default_to_render and 0 <= attrs.render_color_index < len(attrs):
+        attr = attrs[attrs.render_color_index]
+    else:
+        attr = None
+    return attr if attr is not None and attr.domain in ("POINT", "CORNER") else None
 
 
 def triangulate(mesh, positions: np.ndarray, corner_vert: np.ndarray):
@@ -135,6 +194,7 @@ class MeshCache:
 
     def __init__(self) -> None:
         self.entries: dict = {}
+        self.attribute_entries: dict = {}
         self.reads = 0
 
     def key(self, obj):
@@ -149,9 +209,18 @@ class MeshCache:
             self.reads += 1
         return data
 
+    def attributes(self, obj, names: set[str]) -> dict[str, np.ndarray]:
+        """The per-corner attributes `names` of an evaluated object's mesh, read once."""
+        key = (self.key(obj), frozenset(names))
+        values = self.attribute_entries.get(key)
+        if values is None:
+            values = self.attribute_entries[key] = read_attributes(obj.data, self.get(obj), names)
+        return values
+
     def keep_only(self, keys: set) -> None:
         """Drop the entries the last export did not use (deleted or hidden objects)."""
         self.entries = {k: v for k, v in self.entries.items() if k in keys}
+        self.attribute_entries = {k: v for k, v in self.attribute_entries.items() if k[0] in keys}
 
 
 class PersistentMeshCache(MeshCache):
@@ -167,6 +236,8 @@ class PersistentMeshCache(MeshCache):
     def invalidate(self, object_names: set[str]) -> None:
         """Forget the meshes of these original objects (their geometry changed)."""
         self.entries = {k: v for k, v in self.entries.items() if k[0] not in object_names}
+        self.attribute_entries = {k: v for k, v in self.attribute_entries.items()
+                                  if k[0][0] not in object_names}  # fmt: skip
 
 
 class MeshCollector:
@@ -180,6 +251,7 @@ class MeshCollector:
         self.triangles: list[np.ndarray] = []
         self.material_ids: list[np.ndarray] = []
         self.normals: list[np.ndarray | None] = []
+        self.attributes: list[dict[str, np.ndarray]] = []
         self.vertex_count = 0
         self.placements = 0
 
@@ -193,8 +265,10 @@ class MeshCollector:
         """Distinct meshes with triangles that this export placed."""
         return sum(1 for k in self.used_keys if self.cache.entries[k].triangle_count)
 
-    def add(self, data: MeshData, world: np.ndarray, materials: list, user: str) -> None:
-        """Place `data` with the (4, 4) float64 object-to-world matrix `world`."""
+    def add(self, data: MeshData, world: np.ndarray, materials: list, user: str,
+            obj=None) -> None:  # fmt: skip
+        """Place `data` (of evaluated object `obj`, whose attributes textures may read) with
+        the (4, 4) float64 object-to-world matrix `world`."""
         if data.triangle_count == 0:
             return
         m3 = world[:3, :3]
@@ -209,6 +283,8 @@ class MeshCollector:
         rows = np.array([self.materials.row(m) for m in materials] or [self.materials.row(None)])
         self.materials.used_by(set(rows[np.minimum(data.used_slots, rows.size - 1)]), user)
         mat_ids = rows[np.minimum(data.slots, rows.size - 1)].astype(np.int32)
+        names = self.materials.attribute_names(set(mat_ids.tolist())) if obj is not None else ()
+        attributes = dict(self.cache.attributes(obj, names)) if names else {}
 
         # float64 world positions; the identity (a single big mesh, typically) is just a cast.
         verts = data.positions.astype(np.float64)
@@ -222,7 +298,11 @@ class MeshCollector:
         if det < 0:
             tris = tris[:, ::-1]
             normals = None if normals is None else normals[:, ::-1]
-        verts, tris, mat_ids, normals = self._drop_invalid(verts, tris, mat_ids, normals, user)
+            attributes = {k: v[:, ::-1] for k, v in attributes.items()}
+        verts, tris, mat_ids, normals, attributes = self._drop_invalid(
+            verts, tris, mat_ids, normals, attributes, user
+        )
+        self.attributes.append(attributes)
         self.vertices.append(verts)
         self.triangles.append(np.ascontiguousarray(tris, np.int32))
         self.material_ids.append(mat_ids)
@@ -230,7 +310,7 @@ class MeshCollector:
         self.vertex_count += verts.shape[0]
         self.placements += 1
 
-    def _drop_invalid(self, verts, tris, mat_ids, normals, user: str):
+    def _drop_invalid(self, verts, tris, mat_ids, normals, attributes, user: str):
         """Skip triangles with a NaN, Inf or beyond-1e20-m corner (a broken import, an overflowing
         transform): the kernel would refuse the whole scene (issue 5: a broken object should not
         stop a render). Says how many, per object. Zero-area triangles are kept: the kernel gives
@@ -253,6 +333,7 @@ class MeshCollector:
             verts = np.where(bad_vertex[:, None], 0.0, verts)  # unreferenced now; kept finite
             tris, mat_ids = tris[keep], mat_ids[keep]
             normals = None if normals is None else normals[keep]
+            attributes = {k: v[keep] for k, v in attributes.items()}
         if normals is not None and not np.isfinite(normals).all():
             bad = ~np.isfinite(normals).all(axis=(1, 2))
             normals = normals.copy()
@@ -261,7 +342,7 @@ class MeshCollector:
                 f"Object '{user}': {int(bad.sum())} triangles with NaN shading normals shaded flat",
                 user,
             )
-        return verts, tris, mat_ids, normals
+        return verts, tris, mat_ids, normals, attributes
 
     @property
     def triangle_count(self) -> int:
@@ -280,7 +361,20 @@ class MeshCollector:
             for verts_tri, n in zip(self.triangles, self.normals, strict=True):
                 parts.append(n if n is not None else _flat_normals(vertices[verts_tri]))
             normals = _join(parts)
-        return Mesh(vertices, triangles, material_ids, normals)
+        return Mesh(
+            vertices, triangles, material_ids, normals, attributes=self._joined_attributes()
+        )
+
+    def _joined_attributes(self) -> dict[str, np.ndarray]:
+        """Each attribute over all triangles: zeros on instances that lack it."""
+        names = set().union(*self.attributes)
+        out = {}
+        for name in sorted(names):
+            k = next(a[name].shape[2] for a in self.attributes if name in a)
+            parts = [a.get(name, np.zeros((t.shape[0], 3, k), np.float32))
+                     for a, t in zip(self.attributes, self.triangles, strict=True)]  # fmt: skip
+            out[name] = _join(parts)
+        return out
 
 
 def _join(parts: list[np.ndarray]) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 
 from ...kernel import shaders
 from ...kernel.scene import (
+    CLOSURE_DIFFUSE,
     VIEW_FRESNEL,
     VIEW_INVERT,
     VIEW_LAYER_FACING,
@@ -25,6 +26,7 @@ from ...kernel.scene import (
     VIEW_NONE,
     VIEW_SLOTS,
 )
+from .texture_graph import TextureBuilder, Unsupported
 
 DEFAULT_GREY = (0.8, 0.8, 0.8)  # Cycles' default surface (scene/shader.cpp: diffuse 0.8)
 MAX_DEPTH = 64  # node chains deeper than this are cyclic or pathological
@@ -44,6 +46,8 @@ NOTE_COAT_EMISSION = "emission under a Principled coat attenuated as at normal i
 NOTE_TOO_MANY_VIEWS = "more than two view-dependent Mix factors on one shader: the rest taken "
 NOTE_TOO_MANY_VIEWS += "at normal incidence"
 NOTE_TANGENT = "anisotropy along a custom Tangent input approximated along the default tangent"
+NOTE_TEXTURED_BASE = ("a textured Base Color on a metallic or transmissive Principled BSDF is "
+                      "not modelled yet (the socket's own value is used)")  # fmt: skip
 
 
 def _rgb(value) -> np.ndarray:
@@ -60,6 +64,11 @@ def _rows(rows: list[dict]) -> list[dict]:
         r.setdefault("view_param", [0.0] * VIEW_SLOTS)
         out.append(r)
     return out
+
+
+def _textured(rows: list[dict], program: dict) -> list[dict]:
+    """Rows whose weight is multiplied by the program's colour at each shading point."""
+    return [{**r, "program": program} for r in rows]
 
 
 def normal_incidence(kind: int, param: float) -> float:
@@ -165,8 +174,10 @@ def resolve(socket, groups: tuple):
 class NodeEvaluator:
     """Evaluates shader node trees into ShaderSums, collecting what it approximates."""
 
-    def __init__(self) -> None:
+    def __init__(self, user: str = "") -> None:
         self.notes: list[str] = []
+        self.user = user  # the material's name, for image warnings
+        self.programs: list[dict] = []  # texture programs built (rows carry them as "program")
 
     def note(self, text: str) -> None:
         if text not in self.notes:
@@ -186,6 +197,24 @@ class NodeEvaluator:
             return link.from_socket.default_value
         self.note(f"{src.bl_label} not modelled: the inputs it drives use their own values")
         return sock.default_value if hasattr(sock, "default_value") else default
+
+    def texture(self, node, name: str, groups: tuple = ()) -> dict | None:
+        """The texture program computing input `name` when texture or utility nodes drive it
+        (texture_graph.py), else None (also when a node there is not modelled: then a note,
+        and the input's own value stands in)."""
+        sock = node.inputs.get(name)
+        if sock is None:
+            return None
+        link, _, _ = resolve(sock, groups)
+        if link is None or link.from_node.bl_idname in CONSTANT_SOURCES:
+            return None
+        try:
+            program = TextureBuilder(resolve, self.user).build(sock, groups)
+        except Unsupported as exc:
+            self.note(f"{exc} not modelled: the inputs it drives use their own values")
+            return None
+        self.programs.append(program)
+        return program
 
     def colour(self, node, name: str, groups: tuple = (), default=DEFAULT_GREY) -> np.ndarray:
         return _rgb(self.value(node, name, groups, default))
@@ -245,6 +274,9 @@ class NodeEvaluator:
         self.check_normal(node, "Normal", groups)
         if self.scalar(node, "Roughness", groups) > 0:
             self.note(NOTE_OREN_NAYAR)
+        program = self.texture(node, "Color", groups)
+        if program is not None:
+            return ShaderSum(_rows(_textured(shaders.diffuse((1.0, 1.0, 1.0)), program)))
         return ShaderSum(_rows(shaders.diffuse(self.colour(node, "Color", groups))))
 
     def emission(self, node, groups: tuple, depth: int) -> ShaderSum:
@@ -375,8 +407,18 @@ class NodeEvaluator:
         if v("Diffuse Roughness") > 0:
             self.note(NOTE_OREN_NAYAR)
         white = (1.0, 1.0, 1.0)
+        program = None
+        if v("Metallic") <= 0 and v("Transmission Weight") <= 0:
+            program = self.texture(node, "Base Color", groups)  # only the diffuse base uses it
+            base = np.ones(3) if program is not None else c("Base Color")
+        elif self.texture(node, "Base Color", groups) is not None:
+            self.programs.pop()
+            self.note(NOTE_TEXTURED_BASE)
+            base = _rgb(node.inputs["Base Color"].default_value)  # the socket's own value
+        else:
+            base = c("Base Color")
         rows, emission = shaders.principled(
-            c("Base Color"), v("Metallic"), v("Roughness", 0.5), v("IOR", 1.5), v("Alpha", 1.0),
+            base, v("Metallic"), v("Roughness", 0.5), v("IOR", 1.5), v("Alpha", 1.0),
             v("Specular IOR Level", 0.5), c("Specular Tint", white), v("Anisotropic"),
             v("Anisotropic Rotation"), v("Transmission Weight"), v("Coat Weight"),
             v("Coat Roughness", 0.03), v("Coat IOR", 1.5), c("Coat Tint", white),
@@ -385,6 +427,8 @@ class NodeEvaluator:
         )  # fmt: skip
         if v("Coat Weight") > 1e-5 and emission.any():
             self.note(NOTE_COAT_EMISSION)
+        if program is not None:
+            rows = [{**r, "program": program} if r["kind"] == CLOSURE_DIFFUSE else r for r in rows]
         return ShaderSum(_rows(rows), emission)
 
 

@@ -1,0 +1,73 @@
+"""Texture export (engine/export/texture_graph.py, mesh.py attributes): what reaches the kernel
+for textured inputs, what is noted, and that untextured scenes carry nothing extra."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import scenes_bpy as sb  # noqa: E402
+from test_texture_parity import checker_through_mapping, textured_material  # noqa: E402
+
+from ember.engine.export import export_scene  # noqa: E402
+
+
+def plane_with(material):
+    bpy.ops.mesh.primitive_plane_add(size=2.0)
+    obj = bpy.context.active_object
+    obj.data.materials.append(material)
+    return obj
+
+
+def stage(scene):
+    sb.open_stage(scene, (8, 8))
+
+
+def test_uvs_reach_the_kernel_per_corner(ember_engine, tmp_path):
+    stage(ember_engine)
+    obj = plane_with(checker_through_mapping(tmp_path))
+    coords = obj.material_slots[0].material.node_tree.nodes["Texture Coordinate"]
+    links = obj.material_slots[0].material.node_tree.links
+    links.new(
+        coords.outputs["UV"], obj.material_slots[0].material.node_tree.nodes["Mapping"].inputs[0]
+    )
+    mesh = export_scene(sb.depsgraph()).scene.mesh
+    uv = np.empty(len(obj.data.loops) * 2, np.float32)
+    obj.data.uv_layers.active.uv.foreach_get("vector", uv)
+    got = mesh.attributes["uv:"]
+    plane = np.flatnonzero(mesh.material_ids == mesh.material_ids.max())
+    assert got.shape[1:] == (3, 2)
+    # Every corner's UV is one of the plane's four, and together they cover all four.
+    corners = {tuple(np.round(c, 6)) for c in got[plane].reshape(-1, 2)}
+    assert corners == {tuple(np.round(c, 6)) for c in uv.reshape(-1, 2)}
+
+
+def test_a_node_not_modelled_is_one_note_and_the_socket_value(ember_engine):
+    stage(ember_engine)
+
+    def noise(nodes, links):
+        return nodes.new("ShaderNodeTexNoise").outputs["Color"]
+
+    plane_with(textured_material("noisy", noise))
+    result = export_scene(sb.depsgraph())
+    assert result.scene.materials.textures == ()
+    assert any("Noise Texture not modelled" in w for w in result.warnings), result.warnings
+
+
+def test_untextured_scenes_export_no_attributes(ember_engine):
+    stage(ember_engine)
+    plane_with(sb.principled_material("plain", Base_Color=(0.3, 0.5, 0.7, 1.0)))
+    scene = export_scene(sb.depsgraph()).scene
+    assert scene.mesh.attributes == {} and scene.materials.textures == ()
+
+
+def test_a_textured_metal_base_is_noted(ember_engine, tmp_path):
+    stage(ember_engine)
+    mat = checker_through_mapping(tmp_path)
+    mat.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    plane_with(mat)
+    result = export_scene(sb.depsgraph())
+    assert any("metallic or transmissive" in w for w in result.warnings), result.warnings
+    assert result.scene.materials.textures == ()

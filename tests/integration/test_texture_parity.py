@@ -1,0 +1,167 @@
+"""Cycles parity of textured materials: Ember's image of an exported scene agrees with Cycles'
+for an sRGB 8-bit image on a UV sphere, a float Non-Color image, a Checker texture through
+Mapping, vertex colours, and utility nodes (Color Ramp, Math, Mix) between them.
+
+Each scene is test_material_parity.py's stage (the textured material on a sphere over a grey
+floor, an area light, a dim world), rendered and compared the same way: the image mean per
+channel within 1%, and at least 95% of 4x4 pixel blocks within 4 sigma.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+import scenes_bpy as sb  # noqa: E402
+from test_cycles_parity import MAX_BOUNCES, render_cycles  # noqa: E402
+from test_material_parity import FAST, SLOW, Budget, check, compare  # noqa: E402
+
+from ember.engine.export import export_scene  # noqa: E402
+from ember.kernel import RenderSettings, render  # noqa: E402
+from ember.kernel.settings import BOUNCE_LIMITS  # noqa: E402
+
+
+def textured_material(name: str, build, shader: str = "ShaderNodeBsdfPrincipled"):
+    """A material whose shader's base colour is `build(nodes, links)`'s output socket."""
+    mat = bpy.data.materials.new(name)
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    nodes.clear()
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nodes.new(shader)
+    links.new(bsdf.outputs[0], out.inputs["Surface"])
+    key = "Base Color" if shader == "ShaderNodeBsdfPrincipled" else "Color"
+    links.new(build(nodes, links), bsdf.inputs[key])
+    return mat
+
+
+def stripes(h: int = 8, w: int = 16) -> np.ndarray:
+    """(H, W, 3) colours in [0, 1] that change along both axes (UV orientation shows)."""
+    rng = np.random.default_rng(5)
+    return rng.uniform(0.05, 0.95, (h, w, 3)).astype(np.float32)
+
+
+def srgb_image(tmp_path):
+    def build(nodes, links):
+        tex = nodes.new("ShaderNodeTexImage")
+        tex.image = sb.byte_image_file("stripes", stripes(), tmp_path / "stripes.png")
+        return tex.outputs["Color"]
+
+    return textured_material("srgb image", build)
+
+
+def float_non_color_image(tmp_path):
+    def build(nodes, links):
+        tex = nodes.new("ShaderNodeTexImage")
+        tex.image = sb.float_image("data", stripes() * 0.9, colorspace="Non-Color")
+        tex.interpolation = "Closest"
+        return tex.outputs["Color"]
+
+    return textured_material("float image", build, "ShaderNodeBsdfDiffuse")
+
+
+def checker_through_mapping(tmp_path):
+    def build(nodes, links):
+        coords = nodes.new("ShaderNodeTexCoord")
+        mapping = nodes.new("ShaderNodeMapping")
+        mapping.inputs["Rotation"].default_value = (0.3, 0.0, 0.6)
+        mapping.inputs["Scale"].default_value = (1.5, 2.0, 1.0)
+        checker = nodes.new("ShaderNodeTexChecker")
+        checker.inputs["Color1"].default_value = (0.9, 0.6, 0.1, 1.0)
+        checker.inputs["Color2"].default_value = (0.1, 0.2, 0.7, 1.0)
+        checker.inputs["Scale"].default_value = 3.0
+        links.new(coords.outputs["Generated"], mapping.inputs["Vector"])
+        links.new(mapping.outputs["Vector"], checker.inputs["Vector"])
+        return checker.outputs["Color"]
+
+    return textured_material("checker", build)
+
+
+def ramp_of_math(tmp_path):
+    """Object coordinates -> Separate XYZ -> Math -> Color Ramp, mixed with a checker."""
+
+    def build(nodes, links):
+        coords = nodes.new("ShaderNodeTexCoord")
+        sep = nodes.new("ShaderNodeSeparateXYZ")
+        math = nodes.new("ShaderNodeMath")
+        math.operation = "MULTIPLY_ADD"
+        math.inputs[1].default_value = 0.6
+        math.inputs[2].default_value = 0.5
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = (0.8, 0.1, 0.1, 1.0)
+        ramp.color_ramp.elements[1].color = (0.1, 0.8, 0.3, 1.0)
+        checker = nodes.new("ShaderNodeTexChecker")
+        checker.inputs["Scale"].default_value = 4.0
+        mix = nodes.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        mix.blend_type = "MULTIPLY"
+        mix.inputs["Factor"].default_value = 0.7
+        links.new(coords.outputs["Object"], sep.inputs[0])
+        links.new(sep.outputs["Z"], math.inputs[0])
+        links.new(math.outputs[0], ramp.inputs["Fac"])
+        links.new(ramp.outputs["Color"], mix.inputs[6])
+        links.new(checker.outputs["Color"], mix.inputs[7])
+        return mix.outputs[2]
+
+    return textured_material("ramp", build)
+
+
+def vertex_colours(tmp_path):
+    def build(nodes, links):
+        return nodes.new("ShaderNodeVertexColor").outputs["Color"]
+
+    return textured_material("vertex colours", build, "ShaderNodeBsdfDiffuse")
+
+
+def paint_corners(obj) -> None:
+    """A byte colour attribute on the sphere's corners, random per face."""
+    mesh = obj.data
+    attr = mesh.color_attributes.new("Col", "BYTE_COLOR", "CORNER")
+    rng = np.random.default_rng(11)
+    per_face = rng.uniform(0.05, 0.95, (len(mesh.polygons), 4))
+    per_face[:, 3] = 1.0
+    start = np.empty(len(mesh.polygons), np.int32)
+    mesh.polygons.foreach_get("loop_start", start)
+    total = np.empty(len(mesh.polygons), np.int32)
+    mesh.polygons.foreach_get("loop_total", total)
+    colours = np.repeat(per_face, total, axis=0).astype(np.float32)
+    attr.data.foreach_set("color_srgb", colours.ravel())
+    mesh.color_attributes.render_color_index = mesh.color_attributes.find("Col")
+
+
+CASES = {
+    "srgb-image-uv-sphere": srgb_image,
+    "float-non-color-image": float_non_color_image,
+    "checker-through-mapping": checker_through_mapping,
+    "ramp-math-mix": ramp_of_math,
+    "vertex-colours": vertex_colours,
+}
+
+
+def run(scene, name: str, budget: Budget, tmp_path):
+    objs = sb.material_stage(scene, CASES[name](tmp_path), budget.resolution)
+    if name == "vertex-colours":
+        paint_corners(objs["object"])
+    result = export_scene(sb.depsgraph())
+    assert result.scene.materials.textures, "the material was not exported as textured"
+    limits = dict.fromkeys(BOUNCE_LIMITS, MAX_BOUNCES)
+    film = render(result.scene, RenderSettings(samples=budget.ember_samples, seed=1, **limits))
+    cycles = render_cycles(scene, budget, tmp_path)
+    rel, sigma, blocks = compare(film.mean(), film.variance(), cycles, budget.cycles_samples)
+    print(
+        f"\n{name}: mean rel {np.round(100 * rel, 2)}% (sigma {np.round(100 * sigma, 2)}%), "
+        f"4x4 blocks within 4 sigma {100 * blocks:.1f}%; warnings {result.warnings}"
+    )
+    return rel, sigma, blocks, result.warnings
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_texture_parity(scene, tmp_path, name):
+    check(*run(scene, name, FAST, tmp_path))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", CASES)
+def test_texture_parity_converged(scene, tmp_path, name):
+    check(*run(scene, name, SLOW, tmp_path))
