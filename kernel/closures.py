@@ -85,7 +85,6 @@ class ClosureTable:
         alpha = np.clip(c.alpha, 0, 1).astype(F32)
         self.ax, self.ay = alpha[:, 0].copy(), alpha[:, 1].copy()
         self.singular = self.ax * self.ay <= lobes.SINGULAR_ALPHA2
-        self.rough = np.sqrt(np.sqrt(self.ax * self.ay))
         self.ior = c.ior.astype(F32)
         self.fresnel = c.fresnel.copy()
         is_f82 = (c.fresnel == FRESNEL_F82)[:, None]
@@ -104,7 +103,8 @@ class ClosureTable:
         self.view_param = _rows(c.view_param).astype(F32)
         self.rotation = c.rotation.astype(F32)
         self.texture = c.texture.astype(np.int64)
-        self.textured = bool((self.texture >= 0).any())
+        self.roughness_texture = c.roughness_texture.astype(np.int64)
+        self.textured = bool((self.texture >= 0).any() or (self.roughness_texture >= 0).any())
         self.kinds = set(np.unique(self.kind).tolist())
         self.anisotropic = bool((self.ax != self.ay).any())
 
@@ -268,10 +268,20 @@ def setup(table: ClosureTable, si, sel: np.ndarray, smooth: bool, textures=None)
     the scene's texture_nodes.SceneTextures, whose colours multiply textured closures)."""
     ent = entries_of(table, si.mat[sel])
     row, lane = ent.row, ent.lane
-    tint = None
+    tint = alpha = None
     if textures is not None and table.textured and si.b1 is not None:
         at = sel[lane]
-        tint = textures.colours(table.texture[row], si.prim[at], si.b1[at], si.b2[at])
+        prim, b1, b2 = si.prim[at], si.b1[at], si.b2[at]
+        if (table.texture[row] >= 0).any():
+            tint = textures.colours(table.texture[row], prim, b1, b2)
+        rough_program = table.roughness_texture[row]
+        if (rough_program >= 0).any():
+            r = np.clip(textures.colours(rough_program, prim, b1, b2)[0], 0, 1)
+            textured = rough_program >= 0
+            alpha = (
+                np.where(textured, r * r, table.ax[row]),
+                np.where(textured, r * r, table.ay[row]),
+            )
     ng, wo = gather(si.ng, sel), gather(si.wo, sel)
     ng_e, wo_e, ns_e = gather(ng, lane), gather(wo, lane), gather(gather(si.ns, sel), lane)
     front = si.front[sel][lane]
@@ -283,7 +293,7 @@ def setup(table: ClosureTable, si, sel: np.ndarray, smooth: bool, textures=None)
     tangent = None if si.tangent is None else gather(gather(si.tangent, sel), lane)
     x, y = tangent_frame(n, tangent if table.anisotropic else None, table.rotation[row])
     wo_local = np.stack([dot(wo_e, x), dot(wo_e, y), dot(wo_e, n)])
-    lobe = _lobe(table, row, kind, wo_local, front)
+    lobe = _lobe(table, row, kind, wo_local, front, alpha)
     w, p = _weights(table, ent, kind, lobe, dot(wo_e, ns_e), front, tint)
     groups = {k: np.flatnonzero(kind == k) for k in table.kinds if k not in PASSIVE}
     m = sel.shape[0]
@@ -305,16 +315,22 @@ def _lane_sum(ent: Entries, w: np.ndarray, mask: np.ndarray, m: int) -> np.ndarr
     return np.stack([np.bincount(ent.lane[idx], w[k, idx], minlength=m) for k in range(3)])
 
 
-def _lobe(table: ClosureTable, row, kind, wo_local, front) -> lobes.Lobe:
+def _lobe(table: ClosureTable, row, kind, wo_local, front, alpha=None) -> lobes.Lobe:
     """Every entry's lobe parameters; glass and refraction see the index of the side behind
-    the surface from the viewer, ior on front faces, 1 / ior on back faces (Cycles)."""
+    the surface from the viewer, ior on front faces, 1 / ior on back faces (Cycles). `alpha`:
+    per-entry GGX widths (ax, ay) where a texture sets the roughness, else the table's."""
     ior = table.ior[row]
     refractive = (kind == CLOSURE_GLASS) | (kind == CLOSURE_REFRACTION)
     eta = np.where(refractive & ~front, 1 / ior, ior).astype(F32)
+    if alpha is None:
+        ax, ay, singular = table.ax[row], table.ay[row], table.singular[row]
+    else:
+        ax, ay = (a.astype(F32) for a in alpha)
+        singular = ax * ay <= lobes.SINGULAR_ALPHA2
     return lobes.Lobe(
-        wo_local.astype(F32), table.ax[row], table.ay[row], eta, table.fresnel[row],
+        wo_local.astype(F32), ax, ay, eta, table.fresnel[row],
         gather(table.f0, row), gather(table.f82, row), gather(table.rtint, row),
-        gather(table.ttint, row), table.singular[row],
+        gather(table.ttint, row), singular,
     )  # fmt: skip
 
 
@@ -355,7 +371,7 @@ def _microfacet_energy(table: ClosureTable, row, kind, lobe: lobes.Lobe):
     (Cycles' bsdf_microfacet_estimate_albedo) and their Multiscatter GGX compensation: scale
     1 + F_ms (1 - E) / E on f, darkening = scale E on the weight layers see."""
     mu = np.clip(lobe.wo[2], 0, 1)
-    rough = table.rough[row]
+    rough = np.sqrt(np.sqrt(lobe.ax * lobe.ay))  # the table's, or a texture's roughness
     z = ior_axis(lobe.eta)
     est = _albedo_estimate(kind, lobe, mu, rough, z)
     scale = np.ones(est.shape)

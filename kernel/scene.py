@@ -212,6 +212,7 @@ _CLOSURE_DEFAULTS = {
     "view_param": (0.0,) * VIEW_SLOTS,
     "rotation": 0.0,
     "texture": -1,
+    "roughness_texture": -1,
 }
 
 
@@ -238,6 +239,8 @@ class Closures:
         IOR or blend), from Mix Shader factors driven by Fresnel or Layer Weight nodes.
     texture: (C,) int32 program of `Materials.textures` whose colour multiplies the weight at
         each shading point (a textured Base Color), or -1.
+    roughness_texture: (C,) int32 program whose value (first channel, clamped to [0, 1]) is
+        the closure's roughness at each shading point (isotropic: alpha = r^2), or -1.
     """
 
     material: np.ndarray
@@ -258,6 +261,7 @@ class Closures:
     view_param: np.ndarray
     rotation: np.ndarray
     texture: np.ndarray | None = None
+    roughness_texture: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         material = _array("closures.material", self.material, np.int32, (None,))
@@ -272,9 +276,11 @@ class Closures:
             "view_kind": (np.int8, (c, VIEW_SLOTS)), "view_param": (np.float64, (c, VIEW_SLOTS)),
             "rotation": (np.float64, (c,)),
             "texture": (np.int32, (c,)),
+            "roughness_texture": (np.int32, (c,)),
         }  # fmt: skip
-        if self.texture is None:
-            object.__setattr__(self, "texture", np.full(c, -1, np.int32))
+        for name in ("texture", "roughness_texture"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(c, -1, np.int32))
         values = {"material": material}
         for name, (dtype, shape) in spec.items():
             arr = _array(f"closures.{name}", getattr(self, name), dtype, shape)
@@ -373,9 +379,10 @@ class Materials:
                 raise SceneError("closures.material: rows outside the material table")
             if (kind[owner] != MATERIAL_CLOSURES).any():
                 raise SceneError("closures.material: closures of a material not MATERIAL_CLOSURES")
-            texture = self.closures.texture
-            if texture.size and (texture.min() < -1 or texture.max() >= len(self.textures)):
-                raise SceneError("closures.texture: programs outside materials.textures")
+            for name in ("texture", "roughness_texture"):
+                index = getattr(self.closures, name)
+                if index.size and (index.min() < -1 or index.max() >= len(self.textures)):
+                    raise SceneError(f"closures.{name}: programs outside materials.textures")
         object.__setattr__(self, "textures", tuple(_texture_program(p) for p in self.textures))
         for key, val in (
             ("kind", kind),

@@ -91,7 +91,7 @@ def _classify(rows: list[dict], ev: NodeEvaluator) -> tuple[int, np.ndarray, lis
     MATERIAL_MIRROR, anything else MATERIAL_CLOSURES with its rows."""
     rows = _drop_empty([{**r, "weight": np.maximum(np.nan_to_num(r["weight"]), 0.0)}
                         for r in rows])  # fmt: skip
-    textured = any("program" in r for r in rows)
+    textured = any("program" in r or "roughness_program" in r for r in rows)
     if not textured and all(r["kind"] == CLOSURE_DIFFUSE and _plain(r) for r in rows):
         albedo = sum((r["weight"] for r in rows), np.zeros(3))
         if (albedo > 1.0).any():
@@ -149,8 +149,8 @@ class MaterialTable:
 
     def attribute_names(self, rows) -> set[str]:
         """The mesh attributes the texture programs of material rows `rows` read."""
-        used = {int(c["texture"]) for c in self.closures
-                if c.get("texture", -1) >= 0 and c["material"] in rows}  # fmt: skip
+        used = {int(c[key]) for c in self.closures for key in ("texture", "roughness_texture")
+                if c.get(key, -1) >= 0 and c["material"] in rows}  # fmt: skip
         return set().union(*(attribute_names(self.programs[i]) for i in used))
 
     def _append(self, name: str, kind: int, albedo, emission, rows, notes: list[str]) -> int:
@@ -160,9 +160,10 @@ class MaterialTable:
         self.emission.append(np.asarray(emission, np.float64))
         for r in rows:
             r = {**r, "material": index}
-            program = r.pop("program", None)
-            if program is not None:
-                r["texture"] = self._program_index(program)
+            for key, field in (("program", "texture"), ("roughness_program", "roughness_texture")):
+                program = r.pop(key, None)
+                if program is not None:
+                    r[field] = self._program_index(program)
             self.closures.append(r)
         self.names.append(name)
         self.notes.append(notes)

@@ -286,11 +286,15 @@ class NodeEvaluator:
     def glossy(self, node, groups: tuple, depth: int) -> ShaderSum:
         self.check_normal(node, "Normal", groups)
         self._check_tangent(node, groups, self.scalar(node, "Anisotropy", groups))
+        rough = self._roughness_texture(node, groups, self.scalar(node, "Anisotropy", groups))
         rows = shaders.glossy(
-            self.colour(node, "Color", groups), self.scalar(node, "Roughness", groups, 0.5),
+            self.colour(node, "Color", groups),
+            0.5 if rough is not None else self.scalar(node, "Roughness", groups, 0.5),
             self.scalar(node, "Anisotropy", groups), self.scalar(node, "Rotation", groups),
             self.multiscatter(node),
         )  # fmt: skip
+        if rough is not None:
+            rows = [{**r, "roughness_program": rough} for r in rows]
         return ShaderSum(_rows(rows))
 
     def metallic(self, node, groups: tuple, depth: int) -> ShaderSum:
@@ -417,19 +421,39 @@ class NodeEvaluator:
             base = _rgb(node.inputs["Base Color"].default_value)  # the socket's own value
         else:
             base = c("Base Color")
-        rows, emission = shaders.principled(
-            base, v("Metallic"), v("Roughness", 0.5), v("IOR", 1.5), v("Alpha", 1.0),
+        rough = self._roughness_texture(node, groups, v("Anisotropic"))
+        roughness = 0.5 if rough is not None else v("Roughness", 0.5)
+        args = (
+            base, v("Metallic"), roughness, v("IOR", 1.5), v("Alpha", 1.0),
             v("Specular IOR Level", 0.5), c("Specular Tint", white), v("Anisotropic"),
             v("Anisotropic Rotation"), v("Transmission Weight"), v("Coat Weight"),
             v("Coat Roughness", 0.03), v("Coat IOR", 1.5), c("Coat Tint", white),
             c("Emission Color", white) * v("Emission Strength"),
             getattr(node, "distribution", "MULTI_GGX") == "MULTI_GGX",
         )  # fmt: skip
+        rows, emission = shaders.principled(*args)
         if v("Coat Weight") > 1e-5 and emission.any():
             self.note(NOTE_COAT_EMISSION)
         if program is not None:
             rows = [{**r, "program": program} if r["kind"] == CLOSURE_DIFFUSE else r for r in rows]
+        if rough is not None:
+            # The rows Roughness sets are those whose widths change with it (metal, glass,
+            # specular; not the coat's): found by building the node at another roughness.
+            other, _ = shaders.principled(*args[:2], 0.9, *args[3:])
+            rows = [{**r, "roughness_program": rough} if r.get("alpha") != o.get("alpha") else r
+                    for r, o in zip(rows, other, strict=True)]  # fmt: skip
         return ShaderSum(_rows(rows), emission)
+
+    def _roughness_texture(self, node, groups: tuple, anisotropy: float) -> dict | None:
+        """The program of a textured Roughness input (isotropic lobes only; else a note)."""
+        sock = node.inputs.get("Roughness")
+        link = None if sock is None else resolve(sock, groups)[0]
+        if link is None or link.from_node.bl_idname in CONSTANT_SOURCES:
+            return None
+        if abs(anisotropy) > 1e-4:
+            self.note("a textured Roughness on an anisotropic lobe is not modelled yet")
+            return None
+        return self.texture(node, "Roughness", groups)
 
 
 HANDLERS = {

@@ -130,7 +130,25 @@ def paint_corners(obj) -> None:
     mesh.color_attributes.render_color_index = mesh.color_attributes.find("Col")
 
 
+def ramp_on_roughness(tmp_path):
+    """A Color Ramp of a checker's factor drives a glossy Principled's roughness (0.1 / 0.6)."""
+    mat = sb.principled_material("glossy ramp", Base_Color=(0.9, 0.6, 0.3, 1.0), Metallic=1.0)
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    bsdf = next(n for n in nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    checker = nodes.new("ShaderNodeTexChecker")
+    checker.inputs["Scale"].default_value = 3.0
+    ramp = nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.interpolation = "CONSTANT"
+    ramp.color_ramp.elements[0].color = (0.1, 0.1, 0.1, 1.0)
+    ramp.color_ramp.elements[1].position = 0.5
+    ramp.color_ramp.elements[1].color = (0.6, 0.6, 0.6, 1.0)
+    links.new(checker.outputs["Fac"], ramp.inputs["Fac"])
+    links.new(ramp.outputs["Color"], bsdf.inputs["Roughness"])
+    return mat
+
+
 CASES = {
+    "ramp-on-roughness": ramp_on_roughness,
     "srgb-image-uv-sphere": srgb_image,
     "float-non-color-image": float_non_color_image,
     "checker-through-mapping": checker_through_mapping,
