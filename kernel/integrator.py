@@ -330,6 +330,10 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
     pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), dist, cos_o)
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
     le = gather(ps.emission, si.mat[sel])
+    if ps.textures is not None and si.b1 is not None:
+        program = ps.emission_texture[si.mat[sel]]
+        if (program >= 0).any():
+            le = le * ps.textures.colours(program, si.prim[sel], si.b1[sel], si.b2[sel])
     out.add(si.item[sel], gather(si.beta, sel) * le * w, bounce_of(si, sel))
 
 

@@ -101,7 +101,10 @@ class TriangleEmitters:
     P0, E1, E2, NG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
     AREA, OFFSET, TWO_SIDED, EDGE2 = 12, 13, 14, 15
 
-    def __init__(self, tris, radiance: np.ndarray, two_sided: np.ndarray, solid_angle: bool):
+    def __init__(self, tris, radiance: np.ndarray, two_sided: np.ndarray, solid_angle: bool,
+                 textured=None):  # fmt: skip
+        """`textured`: (SceneTextures, (E,) program or -1, (E,) mesh triangle) when some
+        emitters' radiance is multiplied by a texture, else None."""
         self.size = tris.size
         self.solid_angle = solid_angle
         e3 = tris.e2 - tris.e1
@@ -120,8 +123,49 @@ class TriangleEmitters:
         ).astype(F32)
         self.radiance = np.ascontiguousarray(radiance.T, np.float64)
         self.area = tris.area  # float64; the table's float32 copy is what pdfs read
-        self.power = np.pi * tris.area * channel_sum(radiance) * np.where(two_sided, 2.0, 1.0)
+        self.textured = textured
+        mean = radiance if textured is None else radiance * self._mean_texture(*textured).T
+        self.power = np.pi * tris.area * channel_sum(mean) * np.where(two_sided, 2.0, 1.0)
         self.pmf = np.zeros(self.size)  # set by LightSampler
+
+    # Barycentric points per textured emitter that its mean radiance (its selection weight) is
+    # estimated from: any weight keeps NEE unbiased, and MIS gives BSDF sampling full weight
+    # where a light sample cannot reach.
+    MEAN_POINTS = 16
+
+    @staticmethod
+    def _mean_texture(textures, program: np.ndarray, prim: np.ndarray) -> np.ndarray:
+        """(3, E) mean texture colour over each emitter (1 where untextured), from
+        MEAN_POINTS stratified points."""
+        k = TriangleEmitters.MEAN_POINTS
+        u = (np.stack(np.meshgrid(np.arange(4), np.arange(4))).reshape(2, -1) + 0.5) / 4
+        b = square_to_triangle(u.astype(F32))  # (2, k)
+        e = program.shape[0]
+        colours = textures.colours(np.repeat(program, k), np.repeat(np.maximum(prim, 0), k),
+                                   np.tile(b[0], e), np.tile(b[1], e))  # fmt: skip
+        return colours.reshape(3, e, k).mean(axis=2)
+
+    def _textured_radiance(self, radiance, idx, g, point) -> np.ndarray:
+        """The radiance of emitters idx at points on them (textured ones looked up there)."""
+        textures, program, prim = self.textured
+        prog = program[idx]
+        lanes = np.flatnonzero(prog >= 0)
+        if lanes.size == 0:
+            return radiance
+        # Barycentrics of the point in its triangle (Ericson, Real-Time Collision Detection
+        # 3.4): solve p - p0 = b1 e1 + b2 e2 in the least-squares sense of the plane.
+        e1, e2 = select(g[self.E1], lanes), select(g[self.E2], lanes)
+        v = select(point, lanes) - select(g[self.P0], lanes)
+        d00, d01, d11 = dot(e1, e1), dot(e1, e2), dot(e2, e2)
+        d20, d21 = dot(v, e1), dot(v, e2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1 / (d00 * d11 - d01 * d01)
+        b1 = np.nan_to_num((d11 * d20 - d01 * d21) * inv).astype(F32)
+        b2 = np.nan_to_num((d00 * d21 - d01 * d20) * inv).astype(F32)
+        colour = textures.colours(prog[lanes], prim[idx[lanes]], b1, b2)
+        radiance = radiance.copy()
+        radiance[:, lanes] *= colour
+        return radiance
 
     def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
         g = gather(self.table, idx)
@@ -151,7 +195,10 @@ class TriangleEmitters:
             pdf = np.where(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
         ok &= np.isfinite(pdf) & (pdf > 0) & np.isfinite(dist)
         offset = g[self.OFFSET] / np.maximum(np.abs(cos_l), F32(1e-2))
-        out.put(sel, wi, dist, gather(self.radiance, idx), pdf, ok, target_offset=offset)
+        radiance = gather(self.radiance, idx)
+        if self.textured is not None:
+            radiance = self._textured_radiance(radiance, idx, g, p + wi * np.where(ok, dist, 0))
+        out.put(sel, wi, dist, radiance, pdf, ok, target_offset=offset)
 
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:
         return gather(self.pmf32, idx)

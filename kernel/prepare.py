@@ -112,9 +112,12 @@ class PreparedScene:
         self.kinds_present = sorted({int(k) for k in self.kind[used]}) or [0]
         self.has_mirror = MATERIAL_MIRROR in self.kinds_present
         self._prepare_closures(mats)
+        self.emission_texture = mats.emission_texture.astype(np.int64)
+        textured_closures = self.closures is not None and self.closures.textured
+        textured_emission = bool((self.emission_texture[used] >= 0).any()) if used.size else False
         self.textures = (
             SceneTextures(mats.textures, mesh.attributes)
-            if mats.textures and self.closures is not None and self.closures.textured
+            if mats.textures and (textured_closures or textured_emission)
             else None
         )
         self.within_limits = limits_for(settings, self.kinds_present, self.closures is not None)
@@ -157,6 +160,17 @@ class PreparedScene:
         if tangents is not None and self.closures.anisotropic:
             self.tangents = np.ascontiguousarray(tangents.reshape(-1, 9).T, F32)
 
+    def _emitter_textures(self, mesh_emitters: np.ndarray, area_count: int):
+        """(textures, program of each emitter entry, its mesh triangle) for textured mesh
+        emitters (area lights are never textured), or None."""
+        if self.textures is None:
+            return None
+        program = self.emission_texture[self.material[mesh_emitters]]
+        if not (program >= 0).any():
+            return None
+        pad = np.full(area_count, -1, np.int64)
+        return self.textures, np.concatenate([program, pad]), np.concatenate([mesh_emitters, pad])
+
     def _prepare_lights(self, corners: np.ndarray, light_corners: np.ndarray) -> None:
         scene, frame, r_scale, st = self.scene, self.frame, self.radiance_scale, self.settings
         emissive = (self.emission > 0).any(axis=0)
@@ -182,7 +196,13 @@ class PreparedScene:
             environment = environment if environment.present else None
         self.environment = environment
         self.lights = LightSampler(
-            TriangleEmitters(emitters, radiance, two_sided, solid_angle),
+            TriangleEmitters(
+                emitters,
+                radiance,
+                two_sided,
+                solid_angle,
+                self._emitter_textures(mesh_emitters, light_corners.shape[0]),
+            ),
             PointEmitters(points),
             SunEmitters(suns, frame.radius),
             WorldEmitter(np.asarray(scene.world_radiance) / r_scale, frame.radius),

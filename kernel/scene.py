@@ -346,6 +346,8 @@ class Materials:
     emission: (M, 3) float64 radiance emitted from both faces (like Blender mesh emission).
     closures: the closure table of MATERIAL_CLOSURES rows (None when there are none).
     textures: texture node programs (kernel/texture_nodes.py) closures refer to.
+    emission_texture: (M,) int32 program whose colour multiplies `emission` at each point of
+        the material's surface (a textured emitter), or -1; None: none textured.
     """
 
     kind: np.ndarray
@@ -354,6 +356,7 @@ class Materials:
     names: tuple[str, ...] = ()
     closures: Closures | None = None
     textures: tuple = ()
+    emission_texture: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         kind = _array("materials.kind", self.kind, np.int8, (None,))
@@ -384,6 +387,11 @@ class Materials:
                 if index.size and (index.min() < -1 or index.max() >= len(self.textures)):
                     raise SceneError(f"closures.{name}: programs outside materials.textures")
         object.__setattr__(self, "textures", tuple(_texture_program(p) for p in self.textures))
+        lit = np.full(m, -1) if self.emission_texture is None else self.emission_texture
+        lit = _array("materials.emission_texture", lit, np.int32, (m,))
+        if lit.size and (lit.min() < -1 or lit.max() >= len(self.textures)):
+            raise SceneError("materials.emission_texture: programs outside materials.textures")
+        object.__setattr__(self, "emission_texture", lit)
         for key, val in (
             ("kind", kind),
             ("albedo", albedo),

@@ -45,13 +45,14 @@ def uses_node_tree(idblock) -> bool:
     return bool(idblock.use_nodes)
 
 
-def evaluate_material(material) -> tuple[int, np.ndarray, np.ndarray, list[dict], list[str]]:
-    """(kind, albedo (3,), emission (3,), closure rows, notes) for one Blender material."""
+def evaluate_material(material) -> tuple:
+    """(kind, albedo (3,), emission (3,), closure rows, notes, emission program or None) for
+    one Blender material."""
     ev = NodeEvaluator(material.name)
     if not uses_node_tree(material):
         shader = ShaderSum(emission=np.zeros(3))
         kind, albedo = MATERIAL_DIFFUSE, np.clip(_rgb(material.diffuse_color), 0, 1)
-        return kind, albedo, shader.emission, [], ev.notes
+        return kind, albedo, shader.emission, [], ev.notes, None
     # A node tree without an output, or with nothing in Surface, renders black in Cycles
     # (checked with bpy 5.3), not as diffuse_color.
     output = material.node_tree.get_output_node("CYCLES")
@@ -65,7 +66,8 @@ def evaluate_material(material) -> tuple[int, np.ndarray, np.ndarray, list[dict]
     if not np.isfinite(shader.emission).all():
         ev.note("non-finite emission set to black")
     kind, albedo, rows = _classify(shader.rows, ev)
-    return kind, albedo, emission, rows, ev.notes
+    lit = shader.emission_program if emission.any() else None
+    return kind, albedo, emission, rows, ev.notes, lit
 
 
 def _no_surface_note(output) -> str:
@@ -139,6 +141,7 @@ class MaterialTable:
         self.notes: list[list[str]] = []
         self._rows: dict[int, int] = {}
         self.programs: list[dict] = []  # texture programs (kernel/texture_nodes.py)
+        self.emission_texture: list[int] = []  # program of each material's emission, or -1
 
     def _program_index(self, program: dict) -> int:
         for i, known in enumerate(self.programs):
@@ -151,9 +154,11 @@ class MaterialTable:
         """The mesh attributes the texture programs of material rows `rows` read."""
         used = {int(c[key]) for c in self.closures for key in ("texture", "roughness_texture")
                 if c.get(key, -1) >= 0 and c["material"] in rows}  # fmt: skip
+        used |= {self.emission_texture[r] for r in rows if self.emission_texture[r] >= 0}
         return set().union(*(attribute_names(self.programs[i]) for i in used))
 
-    def _append(self, name: str, kind: int, albedo, emission, rows, notes: list[str]) -> int:
+    def _append(self, name: str, kind: int, albedo, emission, rows, notes: list[str],
+                lit: dict | None = None) -> int:  # fmt: skip
         index = len(self.kind)
         self.kind.append(kind)
         self.albedo.append(np.asarray(albedo, np.float64))
@@ -167,6 +172,7 @@ class MaterialTable:
             self.closures.append(r)
         self.names.append(name)
         self.notes.append(notes)
+        self.emission_texture.append(-1 if lit is None else self._program_index(lit))
         return index
 
     def row(self, material) -> int:
@@ -178,8 +184,7 @@ class MaterialTable:
                     DEFAULT_NAME, MATERIAL_DIFFUSE, DEFAULT_GREY, (0, 0, 0), [], []
                 )
             else:
-                kind, albedo, emission, rows, notes = evaluate_material(material)
-                self._rows[key] = self._append(material.name, kind, albedo, emission, rows, notes)
+                self._rows[key] = self._append(material.name, *evaluate_material(material))
         return self._rows[key]
 
     def used_by(self, rows, user: str) -> None:
@@ -199,4 +204,5 @@ class MaterialTable:
             tuple(self.names),
             closures,
             tuple(self.programs),
+            np.array(self.emission_texture, np.int32),
         )

@@ -43,6 +43,8 @@ NOTE_DISTRIBUTION = "Beckmann and Ashikhmin-Shirley distributions approximated a
 NOTE_OREN_NAYAR = "diffuse roughness (Oren-Nayar) approximated as Lambertian"
 NOTE_VIEW_EMISSION = "view-dependent Mix factors on emission taken at normal incidence"
 NOTE_COAT_EMISSION = "emission under a Principled coat attenuated as at normal incidence"
+NOTE_MIXED_EMISSION = ("a textured emission added to other emission: the texture multiplies "
+                       "their sum")  # fmt: skip
 NOTE_TOO_MANY_VIEWS = "more than two view-dependent Mix factors on one shader: the rest taken "
 NOTE_TOO_MANY_VIEWS += "at normal incidence"
 NOTE_TANGENT = "anisotropy along a custom Tangent input approximated along the default tangent"
@@ -93,6 +95,7 @@ class ShaderSum:
     rows: list[dict] = field(default_factory=list)
     emission: np.ndarray = field(default_factory=lambda: np.zeros(3))
     notes: set[str] = field(default_factory=set)
+    emission_program: dict | None = None  # a texture multiplying `emission` point by point
 
     def scaled(self, w, view: tuple[int, float] | None = None) -> ShaderSum:
         """Every closure and the emission times w (a number or an RGB), and times a view
@@ -108,11 +111,15 @@ class ShaderSum:
         if view is not None and emission.any():
             emission = emission * normal_incidence(*view)
             notes.add(NOTE_VIEW_EMISSION)
-        return ShaderSum(rows, emission, notes)
+        return ShaderSum(rows, emission, notes, self.emission_program)
 
     def __add__(self, other: ShaderSum) -> ShaderSum:
-        return ShaderSum(self.rows + other.rows, self.emission + other.emission,
-                         self.notes | other.notes)  # fmt: skip
+        notes = self.notes | other.notes
+        programs = [s.emission_program for s in (self, other) if s.emission_program is not None]
+        if programs and (len(programs) > 1 or self.emission.any() and other.emission.any()):
+            notes.add(NOTE_MIXED_EMISSION)
+        return ShaderSum(self.rows + other.rows, self.emission + other.emission, notes,
+                         programs[0] if programs else None)  # fmt: skip
 
 
 def _with_view(r: dict, view: tuple[int, float], notes: set) -> dict:
@@ -280,8 +287,10 @@ class NodeEvaluator:
         return ShaderSum(_rows(shaders.diffuse(self.colour(node, "Color", groups))))
 
     def emission(self, node, groups: tuple, depth: int) -> ShaderSum:
-        rgb = self.colour(node, "Color", groups) * self.scalar(node, "Strength", groups, 1.0)
-        return ShaderSum(emission=rgb)
+        program = self.texture(node, "Color", groups)
+        colour = np.ones(3) if program is not None else self.colour(node, "Color", groups)
+        rgb = colour * self.scalar(node, "Strength", groups, 1.0)
+        return ShaderSum(emission=rgb, emission_program=program)
 
     def glossy(self, node, groups: tuple, depth: int) -> ShaderSum:
         self.check_normal(node, "Normal", groups)
@@ -423,12 +432,14 @@ class NodeEvaluator:
             base = c("Base Color")
         rough = self._roughness_texture(node, groups, v("Anisotropic"))
         roughness = 0.5 if rough is not None else v("Roughness", 0.5)
+        lit = self.texture(node, "Emission Color", groups) if v("Emission Strength") else None
         args = (
             base, v("Metallic"), roughness, v("IOR", 1.5), v("Alpha", 1.0),
             v("Specular IOR Level", 0.5), c("Specular Tint", white), v("Anisotropic"),
             v("Anisotropic Rotation"), v("Transmission Weight"), v("Coat Weight"),
             v("Coat Roughness", 0.03), v("Coat IOR", 1.5), c("Coat Tint", white),
-            c("Emission Color", white) * v("Emission Strength"),
+            (np.ones(3) if lit is not None else c("Emission Color", white))
+            * v("Emission Strength"),
             getattr(node, "distribution", "MULTI_GGX") == "MULTI_GGX",
         )  # fmt: skip
         rows, emission = shaders.principled(*args)
@@ -442,7 +453,7 @@ class NodeEvaluator:
             other, _ = shaders.principled(*args[:2], 0.9, *args[3:])
             rows = [{**r, "roughness_program": rough} if r.get("alpha") != o.get("alpha") else r
                     for r, o in zip(rows, other, strict=True)]  # fmt: skip
-        return ShaderSum(_rows(rows), emission)
+        return ShaderSum(_rows(rows), emission, emission_program=lit)
 
     def _roughness_texture(self, node, groups: tuple, anisotropy: float) -> dict | None:
         """The program of a textured Roughness input (isotropic lobes only; else a note)."""

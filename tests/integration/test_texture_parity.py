@@ -147,7 +147,25 @@ def ramp_on_roughness(tmp_path):
     return mat
 
 
+def textured_emitter(tmp_path):
+    """An emissive card whose colour is an image (strength 6), lighting the floor beside the
+    area light: NEE must find its bright texels, and the card shows them."""
+
+    def build(nodes, links):
+        tex = nodes.new("ShaderNodeTexImage")
+        tex.image = sb.byte_image_file("glow", stripes(4, 8), tmp_path / "glow.png")
+        tex.interpolation = "Closest"
+        return tex.outputs["Color"]
+
+    mat = textured_material("glow", build, "ShaderNodeEmission")
+    next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeEmission").inputs[
+        "Strength"
+    ].default_value = 6.0
+    return mat
+
+
 CASES = {
+    "textured-emitter": textured_emitter,
     "ramp-on-roughness": ramp_on_roughness,
     "srgb-image-uv-sphere": srgb_image,
     "float-non-color-image": float_non_color_image,
@@ -158,7 +176,8 @@ CASES = {
 
 
 def run(scene, name: str, budget: Budget, tmp_path):
-    objs = sb.material_stage(scene, CASES[name](tmp_path), budget.resolution)
+    shape = "card" if name == "textured-emitter" else "sphere"
+    objs = sb.material_stage(scene, CASES[name](tmp_path), budget.resolution, shape)
     if name == "vertex-colours":
         paint_corners(objs["object"])
     result = export_scene(sb.depsgraph())

@@ -3,6 +3,8 @@ computed by hand, and a textured plane rendered through the kernel."""
 
 from __future__ import annotations
 
+from statistics import NormalDist
+
 import numpy as np
 import pytest
 
@@ -167,3 +169,56 @@ def test_textured_scenes_survive_the_wire_and_worker_processes():
     threads = render(scene, settings)
     processes = render(scene, RenderSettings(samples=8, seed=1, threads=2, workers="processes"))
     np.testing.assert_array_equal(threads.mean(), processes.mean())
+
+
+def textured_emitter_scene(size: int = 16):
+    """A diffuse floor under a checker-textured emissive ceiling (bright and dim squares), seen
+    from below the ceiling: each floor point's light depends on where the texture is bright."""
+    from ember.kernel import Camera, Scene
+
+    floor = [[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]]
+    ceiling = [[-1, -1, 1.0], [1, -1, 1.0], [1, 1, 1.0], [-1, 1, 1.0]]
+    v = np.array(floor + ceiling, float)
+    tris = np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]], np.int32)
+    mats_ids = np.array([0, 0, 1, 1], np.int32)
+    mesh = Mesh(v, tris, mats_ids, attributes={"object": v[tris].astype(np.float32)})
+    checker = {"ops": [("attribute", "object"), ("const", (4.0, 3.0, 2.0)),
+                       ("const", (0.2, 0.2, 0.3)), ("const", (1.5,)), ("checker", 0, 1, 2, 3)],
+               "images": [], "output": 4}  # fmt: skip
+    mats = Materials(
+        np.array([0, 0]), np.array([[0.5, 0.5, 0.5], [0.0, 0.0, 0.0]]),
+        np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]), textures=(checker,),
+        emission_texture=np.array([-1, 0]),
+    )  # fmt: skip
+    world = np.eye(4)
+    world[:3, 3] = (0.0, 0.0, 0.9)
+    cam = Camera(world, size, size, screen_window=(-1.5, 1.5, -1.5, 1.5))
+    return Scene(mesh=mesh, materials=mats, camera=cam)
+
+
+def test_a_textured_emitter_agrees_under_every_strategy():
+    """NEE evaluates the texture at the point it samples, BSDF sampling where its ray lands:
+    per-pixel z-tests between the three strategies (Sidak over all pixel-channels)."""
+    from ember.kernel import RenderSettings, render
+
+    scene = textured_emitter_scene()
+    films = {s: render(scene, RenderSettings(samples=1024, strategy=s, seed=5, max_bounces=1))
+             for s in ("bsdf", "nee", "mis")}  # fmt: skip
+    zc = NormalDist().inv_cdf(1 - (1 - (1 - 0.01) ** (1 / (16 * 16 * 3))) / 2)  # Sidak
+    for a, b in (("bsdf", "nee"), ("bsdf", "mis"), ("nee", "mis")):
+        fa, fb = films[a], films[b]
+        z = np.abs(fa.mean() - fb.mean()) / np.sqrt(fa.variance() + fb.variance() + 1e-30)
+        assert (z < zc).mean() >= 0.99, (a, b, float((z < zc).mean()))
+    # The texture shows: the floor is not uniformly lit by a uniform emitter.
+    lum = films["mis"].mean().mean(axis=2)
+    assert lum.max() > 2 * lum.min()
+
+
+def test_an_emitters_selection_weight_is_its_mean_texture():
+    from ember.kernel import RenderSettings
+    from ember.kernel.prepare import PreparedScene
+
+    ps = PreparedScene(textured_emitter_scene(), RenderSettings())
+    tri = ps.lights.triangles
+    mean = tri.power / (np.pi * tri.area * 2.0)  # two-sided mesh emitters, unit emission
+    assert np.all(mean > 3 * 0.2) and np.all(mean < 3 * 4.0)  # between the two colours' sums
