@@ -104,7 +104,10 @@ class ClosureTable:
         self.rotation = c.rotation.astype(F32)
         self.texture = c.texture.astype(np.int64)
         self.roughness_texture = c.roughness_texture.astype(np.int64)
-        self.textured = bool((self.texture >= 0).any() or (self.roughness_texture >= 0).any())
+        self.normal_texture = c.normal_texture.astype(np.int64)
+        self.textured = bool(
+            (np.stack([self.texture, self.roughness_texture, self.normal_texture]) >= 0).any()
+        )
         self.kinds = set(np.unique(self.kind).tolist())
         self.anisotropic = bool((self.ax != self.ay).any())
 
@@ -286,6 +289,9 @@ def setup(table: ClosureTable, si, sel: np.ndarray, smooth: bool, textures=None)
     ng_e, wo_e, ns_e = gather(ng, lane), gather(wo, lane), gather(gather(si.ns, sel), lane)
     front = si.front[sel][lane]
     kind = table.kind[row]
+    if textures is not None and table.textured:
+        ns_e = _textured_normal(table, textures, si, sel, row, lane, ng_e, wo_e, ns_e)
+        smooth = smooth or bool((table.normal_texture[row] >= 0).any())
     n = ns_e
     if smooth:
         bends = np.isin(kind, (*MICROFACET, CLOSURE_TRANSLUCENT))
@@ -306,6 +312,19 @@ def setup(table: ClosureTable, si, sel: np.ndarray, smooth: bool, textures=None)
     group_lobes = {k: lobe.take(g) for k, g in groups.items()}
     return Shading(sel, ent, kind, groups, x, y, n, ng, wo, lobe, group_lobes, w, p, psum,
                    p_pass, transparent, holdout)  # fmt: skip
+
+
+def _textured_normal(table, textures, si, sel, row, lane, ng_e, wo_e, ns_e) -> np.ndarray:
+    """Shading normals of the entries, with those of textured Normal inputs (Normal Map, Bump)
+    evaluated and kept above the surface for reflection (Cycles ends both nodes with
+    ensure_valid_specular_reflection)."""
+    program = table.normal_texture[row]
+    if si.b1 is None or not (program >= 0).any():
+        return ns_e
+    at = sel[lane]
+    n = textures.colours(program, si.prim[at], si.b1[at], si.b2[at], normal=ns_e)
+    n = np.where(program >= 0, ensure_valid_reflection(ng_e, wo_e, n), ns_e)
+    return n.astype(F32)
 
 
 def _lane_sum(ent: Entries, w: np.ndarray, mask: np.ndarray, m: int) -> np.ndarray:

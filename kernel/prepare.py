@@ -116,7 +116,7 @@ class PreparedScene:
         textured_closures = self.closures is not None and self.closures.textured
         textured_emission = bool((self.emission_texture[used] >= 0).any()) if used.size else False
         self.textures = (
-            SceneTextures(mats.textures, mesh.attributes)
+            SceneTextures(mats.textures, mesh.attributes, self.tri_table, frame.scale)
             if mats.textures and (textured_closures or textured_emission)
             else None
         )

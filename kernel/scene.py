@@ -213,7 +213,12 @@ _CLOSURE_DEFAULTS = {
     "rotation": 0.0,
     "texture": -1,
     "roughness_texture": -1,
+    "normal_texture": -1,
 }
+
+
+# Closure fields that name texture programs (Materials.textures), -1 for none.
+TEXTURE_FIELDS = ("texture", "roughness_texture", "normal_texture")
 
 
 @dataclass(frozen=True)
@@ -241,6 +246,8 @@ class Closures:
         each shading point (a textured Base Color), or -1.
     roughness_texture: (C,) int32 program whose value (first channel, clamped to [0, 1]) is
         the closure's roughness at each shading point (isotropic: alpha = r^2), or -1.
+    normal_texture: (C,) int32 program computing the closure's shading normal (a Normal Map
+        or Bump on its Normal input), or -1.
     """
 
     material: np.ndarray
@@ -262,6 +269,7 @@ class Closures:
     rotation: np.ndarray
     texture: np.ndarray | None = None
     roughness_texture: np.ndarray | None = None
+    normal_texture: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         material = _array("closures.material", self.material, np.int32, (None,))
@@ -277,8 +285,9 @@ class Closures:
             "rotation": (np.float64, (c,)),
             "texture": (np.int32, (c,)),
             "roughness_texture": (np.int32, (c,)),
+            "normal_texture": (np.int32, (c,)),
         }  # fmt: skip
-        for name in ("texture", "roughness_texture"):
+        for name in TEXTURE_FIELDS:
             if getattr(self, name) is None:
                 object.__setattr__(self, name, np.full(c, -1, np.int32))
         values = {"material": material}
@@ -382,7 +391,7 @@ class Materials:
                 raise SceneError("closures.material: rows outside the material table")
             if (kind[owner] != MATERIAL_CLOSURES).any():
                 raise SceneError("closures.material: closures of a material not MATERIAL_CLOSURES")
-            for name in ("texture", "roughness_texture"):
+            for name in TEXTURE_FIELDS:
                 index = getattr(self.closures, name)
                 if index.size and (index.min() < -1 or index.max() >= len(self.textures)):
                     raise SceneError(f"closures.{name}: programs outside materials.textures")
@@ -691,7 +700,8 @@ class Scene:
 
 
 _TEXTURE_OPS = {"const", "attribute", "image", "checker", "mapping", "mix", "math", "invert",
-                "ramp", "gamma", "separate", "combine", "luminance", "average", "grey"}  # fmt: skip
+                "ramp", "gamma", "separate", "combine", "luminance", "average", "grey",
+                "normal_map", "bump"}  # fmt: skip
 
 
 def _texture_program(program: dict) -> dict:

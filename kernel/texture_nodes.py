@@ -26,6 +26,16 @@ Operations (name, *arguments):
     ("separate", vector, axis)               Separate XYZ / RGB (one component)
     ("combine", x, y, z)                     Combine XYZ / RGB
     ("luminance", colour)  ("average", vector)  ("grey", value)   implicit conversions
+    ("normal_map", colour, strength, tangent)  Normal Map, tangent space: the shading normal
+                                             perturbed by 2 colour - 1 in the frame of the
+                                             per-corner tangent attribute `tangent` (xyz, sign)
+    ("bump", height, strength, distance, invert, normal)   Bump: `height` a program of its own,
+                                             evaluated at the point and at two nearby points
+                                             of its triangle; `normal` a register or -1 (the
+                                             shading normal)
+
+Attributes named with "@" are the shading point's own: "@normal" its shading normal, "@edges"
+its triangle's two edges (6, N), in the kernel's frame.
 """
 
 from __future__ import annotations
@@ -39,12 +49,21 @@ F32 = np.float32
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], F32).reshape(3, 1)
 
 
+# Bump's finite differences step this fraction of a triangle's longest edge along the surface:
+# small enough that a smooth height's difference quotient is its gradient (Cycles steps by the
+# ray's footprint, which tends to the same limit), large enough for float32 differences.
+BUMP_STEP = 1e-3
+
+
 class Evaluator:
     """Evaluates programs at N points given the interpolated attributes the program reads."""
 
-    def __init__(self, attributes, n: int) -> None:
-        self.attributes = attributes  # name -> (k, N) float32, or a callable name -> array
+    def __init__(self, attributes, n: int, shifted=None, length_scale: float = 1.0) -> None:
+        self.attributes = attributes  # callable: name -> (k, N) float32 or None
         self.n = n
+        # shifted(db1, db2) -> an Evaluator of the points moved by those barycentrics (Bump).
+        self.shifted = shifted
+        self.length_scale = length_scale  # kernel units per scene metre (Bump distances)
 
     def run(self, program: dict) -> np.ndarray:
         """(3, N) float32 result of a program."""
@@ -119,6 +138,49 @@ class Evaluator:
             out = np.where(c > 0, np.power(np.maximum(c, 0), g), c)
         return np.nan_to_num(out, nan=0.0, posinf=0.0).astype(F32)
 
+    def _normal_map(self, regs, program, colour, strength, tangent):
+        """Cycles' svm_node_normal_map (tangent space): N = normalize(c.x T + c.y B + c.z n),
+        B = sign (n x T), then blended towards n by strength."""
+        n = self.attributes("@normal")
+        t4 = self.attributes(tangent)
+        c = 2 * regs[colour] - 1
+        if t4 is None:  # no UV map: Cycles leaves the normal unchanged
+            return n
+        t, sign = t4[:3], t4[3] if t4.shape[0] > 3 else np.ones(self.n, F32)
+        b = sign * np.cross(n, t, axis=0)
+        out = _normalized(c[0] * t + c[1] * b + c[2] * n, n)
+        k = np.maximum(regs[strength][0], 0)
+        return _normalized(n + (out - n) * k, n)
+
+    def _bump(self, regs, program, height, strength, distance, invert, normal):
+        """Cycles' svm_node_set_bump, by finite differences of `height` along two surface
+        tangents dPdx, dPdy: N = normalize(|det| n - d sign(det) surfgrad), blended by
+        strength; det = dPdx . (dPdy x n), surfgrad = (h_x - h_c) (dPdy x n) + (h_y - h_c)
+        (n x dPdx)."""
+        n = self.attributes("@normal") if normal < 0 else regs[normal]
+        edges = self.attributes("@edges")
+        e1, e2 = edges[:3].astype(np.float64), edges[3:].astype(np.float64)
+        n64 = n.astype(np.float64)
+        t1 = e1 - (e1 * n64).sum(0) * n64
+        t1 = t1 / np.maximum(np.sqrt((t1 * t1).sum(0)), 1e-30)
+        t2 = np.cross(n64, t1, axis=0)
+        step = BUMP_STEP * np.sqrt(np.maximum((e1 * e1).sum(0), (e2 * e2).sum(0)))
+        dpdx, dpdy = t1 * step, t2 * step
+        h_c = self.shifted(None).run_value(height)
+        h_x = self.shifted(_barycentric_step(dpdx, e1, e2)).run_value(height)
+        h_y = self.shifted(_barycentric_step(dpdy, e1, e2)).run_value(height)
+        rx, ry = np.cross(dpdy, n64, axis=0), np.cross(n64, dpdx, axis=0)
+        det = (dpdx * rx).sum(0)
+        surfgrad = (h_x - h_c) * rx + (h_y - h_c) * ry
+        d = regs[distance][0].astype(np.float64) * self.length_scale * (-1 if invert else 1)
+        out = _normalized(np.abs(det) * n64 - d * np.sign(det) * surfgrad, n64)
+        k = np.maximum(regs[strength][0], 0)
+        return _normalized(k * out + (1 - k) * n64, n64).astype(F32)
+
+    def run_value(self, program: dict) -> np.ndarray:
+        """(N,) float64 first channel of a program (a Bump height)."""
+        return self.run(program)[0].astype(np.float64)
+
     def _separate(self, regs, program, vector, axis):
         return regs[vector][axis : axis + 1]
 
@@ -133,6 +195,20 @@ class Evaluator:
 
     def _grey(self, regs, program, value):
         return np.broadcast_to(regs[value][:1], (3, self.n))
+
+
+def _normalized(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    length = np.sqrt((v * v).sum(axis=0))
+    return np.where(length > 1e-30, v / np.where(length > 1e-30, length, 1), fallback)
+
+
+def _barycentric_step(delta: np.ndarray, e1: np.ndarray, e2: np.ndarray):
+    """(db1, db2) with db1 e1 + db2 e2 the in-plane part of (3, N) delta (least squares)."""
+    d00, d01, d11 = (e1 * e1).sum(0), (e1 * e2).sum(0), (e2 * e2).sum(0)
+    d20, d21 = (delta * e1).sum(0), (delta * e2).sum(0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.nan_to_num(1 / (d00 * d11 - d01 * d01))
+    return (d11 * d20 - d01 * d21) * inv, (d00 * d21 - d01 * d20) * inv
 
 
 def euler_matrices(euler: np.ndarray) -> np.ndarray:
@@ -243,16 +319,27 @@ RAMP_INTERPOLATIONS = ("LINEAR", "CONSTANT")
 
 
 def attribute_names(program: dict) -> set[str]:
-    """The mesh attributes a program reads."""
-    return {op[1] for op in program["ops"] if op[0] == "attribute"}
+    """The mesh attributes a program (and the height programs of its Bump nodes) reads."""
+    names = set()
+    for op in program["ops"]:
+        if op[0] == "attribute" and not op[1].startswith("@"):
+            names.add(op[1])
+        elif op[0] == "normal_map":
+            names.add(op[3])
+        elif op[0] == "bump":
+            names |= attribute_names(op[1])
+    return names
 
 
 class SceneTextures:
     """A scene's texture programs and the per-corner attribute tables they read, prepared once
     (tables (k * 3, T) float32, so a hit's three corners are one gather)."""
 
-    def __init__(self, programs: tuple, mesh_attributes: dict) -> None:
+    def __init__(self, programs: tuple, mesh_attributes: dict, tri_table=None,
+                 length_scale: float = 1.0) -> None:  # fmt: skip
         self.programs = programs
+        self.tri_table = tri_table  # (13, T) p0, e1, e2, ng, offset: edges for Bump
+        self.length_scale = length_scale
         names = set().union(*(attribute_names(p) for p in programs))
         self.tables = {
             name: (values.shape[2], np.ascontiguousarray(values.reshape(values.shape[0], -1).T))
@@ -260,17 +347,24 @@ class SceneTextures:
             if name in names
         }
 
-    def colours(self, program, prim, b1, b2) -> np.ndarray:
-        """(3, E) float32 results of program[e] (-1: white) at E points on triangles prim at
-        barycentrics (b1, b2)."""
-        out = np.ones((3, program.shape[0]), F32)
+    def colours(self, program, prim, b1, b2, normal=None, default=1.0) -> np.ndarray:
+        """(3, E) float32 results of program[e] (-1: `default`) at E points on triangles prim
+        at barycentrics (b1, b2), with shading normals `normal` (3, E) for normal programs."""
+        out = np.full((3, program.shape[0]), default, F32)
+        if normal is not None:
+            out[:] = normal
         for index in np.unique(program[program >= 0]):
             sel = np.flatnonzero(program == index)
-            out[:, sel] = self._run(self.programs[index], prim[sel], b1[sel], b2[sel])
+            n = None if normal is None else normal[:, sel]
+            out[:, sel] = self._evaluator(prim[sel], b1[sel], b2[sel], n).run(self.programs[index])
         return out
 
-    def _run(self, program: dict, prim, b1, b2) -> np.ndarray:
+    def _evaluator(self, prim, b1, b2, normal) -> Evaluator:
         def attribute(name: str):
+            if name == "@normal":
+                return normal
+            if name == "@edges":
+                return self.tri_table[3:9, prim]
             entry = self.tables.get(name)
             if entry is None:
                 return None
@@ -279,6 +373,12 @@ class SceneTextures:
             value = (1 - b1 - b2) * c[0:k] + b1 * c[k : 2 * k] + b2 * c[2 * k : 3 * k]
             if k < 3:  # UV maps: (u, v, 0), as Cycles' UV output
                 value = np.concatenate([value, np.zeros((3 - k, prim.shape[0]), F32)])
-            return value[:3].astype(F32)
+            keep = 4 if name.startswith("tangent:") else 3  # a tangent carries its sign
+            return value[:keep].astype(F32)
 
-        return Evaluator(attribute, prim.shape[0]).run(program)
+        def shifted(step):
+            if step is None:
+                return self._evaluator(prim, b1, b2, normal)
+            return self._evaluator(prim, b1 + step[0], b2 + step[1], normal)
+
+        return Evaluator(attribute, prim.shape[0], shifted, self.length_scale)

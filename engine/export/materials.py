@@ -33,6 +33,12 @@ from .shader_graph import DEFAULT_GREY, NodeEvaluator, ShaderSum, _rgb, active_l
 __all__ = ["MaterialTable", "NodeEvaluator", "active_link", "evaluate_material", "uses_node_tree"]
 
 DEFAULT_NAME = "Default surface"
+# Texture programs a closure row carries (shader_graph.py) -> the Closures field naming them.
+PROGRAM_FIELDS = {
+    "program": "texture",
+    "roughness_program": "roughness_texture",
+    "normal_program": "normal_texture",
+}
 
 
 def uses_node_tree(idblock) -> bool:
@@ -93,7 +99,7 @@ def _classify(rows: list[dict], ev: NodeEvaluator) -> tuple[int, np.ndarray, lis
     MATERIAL_MIRROR, anything else MATERIAL_CLOSURES with its rows."""
     rows = _drop_empty([{**r, "weight": np.maximum(np.nan_to_num(r["weight"]), 0.0)}
                         for r in rows])  # fmt: skip
-    textured = any("program" in r or "roughness_program" in r for r in rows)
+    textured = any(key in r for r in rows for key in PROGRAM_FIELDS)
     if not textured and all(r["kind"] == CLOSURE_DIFFUSE and _plain(r) for r in rows):
         albedo = sum((r["weight"] for r in rows), np.zeros(3))
         if (albedo > 1.0).any():
@@ -152,7 +158,7 @@ class MaterialTable:
 
     def attribute_names(self, rows) -> set[str]:
         """The mesh attributes the texture programs of material rows `rows` read."""
-        used = {int(c[key]) for c in self.closures for key in ("texture", "roughness_texture")
+        used = {int(c[key]) for c in self.closures for key in PROGRAM_FIELDS.values()
                 if c.get(key, -1) >= 0 and c["material"] in rows}  # fmt: skip
         used |= {self.emission_texture[r] for r in rows if self.emission_texture[r] >= 0}
         return set().union(*(attribute_names(self.programs[i]) for i in used))
@@ -165,7 +171,7 @@ class MaterialTable:
         self.emission.append(np.asarray(emission, np.float64))
         for r in rows:
             r = {**r, "material": index}
-            for key, field in (("program", "texture"), ("roughness_program", "roughness_texture")):
+            for key, field in PROGRAM_FIELDS.items():
                 program = r.pop(key, None)
                 if program is not None:
                     r[field] = self._program_index(program)

@@ -101,6 +101,8 @@ def _corner_values(mesh, data: MeshData, name: str) -> np.ndarray | None:
         size = np.asarray(mesh.texspace_size, np.float64)
         inv = np.where(size != 0, 0.5 / np.where(size != 0, size, 1), 0)
         return (data.positions[data.triangles] - loc) * inv + 0.5
+    if kind == "tangent":
+        return _tangents(mesh, data, label)
     if kind in ("uv", "any"):
         layer = _uv_layer(mesh, label, kind == "uv")
         if layer is not None:
@@ -115,6 +117,26 @@ def _corner_values(mesh, data: MeshData, name: str) -> np.ndarray | None:
             index = data.corners if attr.domain == "CORNER" else data.triangles
             return rgba.reshape(-1, 4)[index]
     return None
+
+
+def _tangents(mesh, data: MeshData, label: str) -> np.ndarray | None:
+    """(T, 3, 4) MikkTSpace tangents (xyz, bitangent sign) of UV map `label` (the render one
+    when empty), as Cycles computes them for a Normal Map; None without that map, or for
+    n-gons (Blender computes tangents of triangles and quads only)."""
+    layer = _uv_layer(mesh, label, True)
+    if layer is None:
+        return None
+    try:
+        mesh.calc_tangents(uvmap=layer.name)
+    except RuntimeError:
+        return None
+    n = len(mesh.loops)
+    tangent, sign = np.empty(n * 3, np.float32), np.empty(n, np.float32)
+    mesh.loops.foreach_get("tangent", tangent)
+    mesh.loops.foreach_get("bitangent_sign", sign)
+    mesh.free_tangents()
+    values = np.concatenate([tangent.reshape(n, 3), sign[:, None]], axis=1)
+    return values[data.corners]
 
 
 def _uv_layer(mesh, label: str, default_to_render: bool):
@@ -285,6 +307,10 @@ class MeshCollector:
         mat_ids = rows[np.minimum(data.slots, rows.size - 1)].astype(np.int32)
         names = self.materials.attribute_names(set(mat_ids.tolist())) if obj is not None else ()
         attributes = dict(self.cache.attributes(obj, names)) if names else {}
+        for name, values in attributes.items():
+            if name.startswith("tangent:"):  # directions, transformed as Cycles: as normals
+                xyz = _transform_normals(values[..., :3].reshape(-1, 3), m3).reshape(-1, 3, 3)
+                attributes[name] = np.concatenate([xyz, values[..., 3:]], axis=2)
 
         # float64 world positions; the identity (a single big mesh, typically) is just a cast.
         verts = data.positions.astype(np.float64)

@@ -4,10 +4,13 @@ A tree's Surface evaluates to a `ShaderSum`: closure rows in the kernel's terms
 (kernel.scene.Closures) plus emitted radiance. Mix Shader takes (1 - f) of its first input and
 f of its second, f a constant or a view-dependent factor (Fresnel, Layer Weight), which each
 closure carries along; Add Shader sums; node groups (any depth) and reroutes are looked
-through. Inputs must be constants (their own values, RGB and Value nodes, group inputs): any
-other node driving one (a texture, math) is not modelled, its socket's own value stands in,
-and a note says so. Normal inputs left unlinked, or fed by a Bump of constant height or a
-Normal Map of the default colour, are the shading normal; any other source is noted.
+through. Inputs are constants (their own values, RGB and Value nodes, group inputs), or
+texture programs where texture and utility nodes drive them (texture_graph.py): a Base Color
+or Color (the closure's weight per point), a Roughness (its width per point), an emission
+colour, and a Normal fed by a Normal Map or a Bump. Any other input driven by nodes, or a
+node the programs do not model, uses the socket's own value, and a note says so. Normal inputs
+left unlinked, or fed by a Bump of constant height or a Normal Map of the default colour, are
+the shading normal.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from ...kernel.scene import (
     VIEW_NONE,
     VIEW_SLOTS,
 )
+from ...kernel.shaders import WEIGHT_CUTOFF
 from .texture_graph import TextureBuilder, Unsupported
 
 DEFAULT_GREY = (0.8, 0.8, 0.8)  # Cycles' default surface (scene/shader.cpp: diffuse 0.8)
@@ -33,8 +37,6 @@ MAX_DEPTH = 64  # node chains deeper than this are cyclic or pathological
 CONSTANT_SOURCES = ("ShaderNodeRGB", "ShaderNodeValue")
 
 # Notes: each is one line of the export's warnings, naming every material that has it.
-NOTE_NORMAL = "Bump and Normal Map nodes with textured heights or colours are not modelled yet "
-NOTE_NORMAL += "(the surface's own shading normal is used)"
 NOTE_APPROXIMATED = (
     "Principled BSDF sheen, subsurface scattering, thin film and thin walls are approximated "
     "(sheen and thin film left out, subsurface scattering as diffuse, thin walls as solid)"
@@ -66,6 +68,13 @@ def _rows(rows: list[dict]) -> list[dict]:
         r.setdefault("view_param", [0.0] * VIEW_SLOTS)
         out.append(r)
     return out
+
+
+def _with_normal(rows: list[dict], program: dict | None, skip: int | None = None) -> list[dict]:
+    """Rows shaded with the normal `program` computes (all but row `skip`), when there is one."""
+    if program is None:
+        return rows
+    return [r if i == skip else {**r, "normal_program": program} for i, r in enumerate(rows)]
 
 
 def _textured(rows: list[dict], program: dict) -> list[dict]:
@@ -230,29 +239,27 @@ class NodeEvaluator:
         v = self.value(node, name, groups, default)
         return float(v if np.isscalar(v) else tuple(v)[0])
 
-    def check_normal(self, node, name: str, groups: tuple) -> None:
-        """Note a Normal-like input that would perturb the shading normal (module docstring)."""
+    def check_normal(self, node, name: str, groups: tuple) -> dict | None:
+        """The program of a Normal-like input that perturbs the shading normal (a Normal Map or
+        a Bump, texture_graph.py), or None: unlinked, Geometry > Normal, a Bump of constant
+        height, a Normal Map of the default colour; or not modelled (then a note)."""
         sock = node.inputs.get(name)
         if sock is None:
-            return
+            return None
         link, inner, _ = resolve(sock, groups)
         if link is None:
-            return
+            return None
         src = link.from_node
-        if src.bl_idname == "ShaderNodeBump":
-            height, _, _ = resolve(src.inputs["Height"], inner)
-            strength = self.scalar(src, "Strength", inner, 1.0)
-            if height is not None and strength != 0:
-                self.note(NOTE_NORMAL)
-            self.check_normal(src, "Normal", inner)
-        elif src.bl_idname == "ShaderNodeNormalMap":
+        if src.bl_idname == "ShaderNodeBump" and resolve(src.inputs["Height"], inner)[0] is None:
+            return self.check_normal(src, "Normal", inner)
+        if src.bl_idname == "ShaderNodeNormalMap":
             colour, _, _ = resolve(src.inputs["Color"], inner)
             flat = colour is None and np.allclose(self.colour(src, "Color", inner), (0.5, 0.5, 1))
-            if not flat and self.scalar(src, "Strength", inner, 1.0) != 0:
-                self.note(NOTE_NORMAL)
-        elif not (src.bl_idname == "ShaderNodeNewGeometry" and link.from_socket.name == "Normal"):
-            self.note(f"{src.bl_label} driving a Normal input not modelled (the shading normal "
-                      "is used)")  # fmt: skip
+            if flat or self.scalar(src, "Strength", inner, 1.0) == 0:
+                return None
+        if src.bl_idname == "ShaderNodeNewGeometry" and link.from_socket.name == "Normal":
+            return None
+        return self.texture(node, name, groups)
 
     # ---- closures ----------------------------------------------------------------------------
     def surface(self, socket, groups: tuple = (), depth: int = 0) -> ShaderSum:
@@ -278,13 +285,15 @@ class NodeEvaluator:
         return dist == "MULTI_GGX"
 
     def diffuse(self, node, groups: tuple, depth: int) -> ShaderSum:
-        self.check_normal(node, "Normal", groups)
+        normal = self.check_normal(node, "Normal", groups)
         if self.scalar(node, "Roughness", groups) > 0:
             self.note(NOTE_OREN_NAYAR)
         program = self.texture(node, "Color", groups)
         if program is not None:
-            return ShaderSum(_rows(_textured(shaders.diffuse((1.0, 1.0, 1.0)), program)))
-        return ShaderSum(_rows(shaders.diffuse(self.colour(node, "Color", groups))))
+            rows = _textured(shaders.diffuse((1.0, 1.0, 1.0)), program)
+        else:
+            rows = shaders.diffuse(self.colour(node, "Color", groups))
+        return ShaderSum(_rows(_with_normal(rows, normal)))
 
     def emission(self, node, groups: tuple, depth: int) -> ShaderSum:
         program = self.texture(node, "Color", groups)
@@ -293,7 +302,7 @@ class NodeEvaluator:
         return ShaderSum(emission=rgb, emission_program=program)
 
     def glossy(self, node, groups: tuple, depth: int) -> ShaderSum:
-        self.check_normal(node, "Normal", groups)
+        normal = self.check_normal(node, "Normal", groups)
         self._check_tangent(node, groups, self.scalar(node, "Anisotropy", groups))
         rough = self._roughness_texture(node, groups, self.scalar(node, "Anisotropy", groups))
         rows = shaders.glossy(
@@ -304,10 +313,10 @@ class NodeEvaluator:
         )  # fmt: skip
         if rough is not None:
             rows = [{**r, "roughness_program": rough} for r in rows]
-        return ShaderSum(_rows(rows))
+        return ShaderSum(_rows(_with_normal(rows, normal)))
 
     def metallic(self, node, groups: tuple, depth: int) -> ShaderSum:
-        self.check_normal(node, "Normal", groups)
+        normal = self.check_normal(node, "Normal", groups)
         aniso = self.scalar(node, "Anisotropy", groups)
         self._check_tangent(node, groups, aniso)
         if self.scalar(node, "Thin Film Thickness", groups) > 0.1:
@@ -319,33 +328,36 @@ class NodeEvaluator:
         )
         if getattr(node, "fresnel_type", "F82") == "PHYSICAL_CONDUCTOR":
             n, k = self.colour(node, "IOR", groups), self.colour(node, "Extinction", groups)
-            return ShaderSum(_rows(shaders.conductor(n, k, rough, aniso, rot, ms)))
+            return ShaderSum(_rows(_with_normal(shaders.conductor(n, k, rough, aniso, rot, ms),
+                                                normal)))  # fmt: skip
         base = self.colour(node, "Base Color", groups)
         tint = self.colour(node, "Edge Tint", groups)
-        return ShaderSum(_rows(shaders.metal_f82(base, tint, rough, aniso, rot, ms)))
+        return ShaderSum(_rows(_with_normal(shaders.metal_f82(base, tint, rough, aniso, rot, ms),
+                                            normal)))  # fmt: skip
 
     def glass(self, node, groups: tuple, depth: int) -> ShaderSum:
-        self.check_normal(node, "Normal", groups)
+        normal = self.check_normal(node, "Normal", groups)
         if self.scalar(node, "Thin Film Thickness", groups) > 0.1:
             self.note(NOTE_APPROXIMATED)
         rows = shaders.glass(
             self.colour(node, "Color", groups), self.scalar(node, "Roughness", groups),
             self.scalar(node, "IOR", groups, 1.5), self.multiscatter(node),
         )  # fmt: skip
-        return ShaderSum(_rows(rows))
+        return ShaderSum(_rows(_with_normal(rows, normal)))
 
     def refraction(self, node, groups: tuple, depth: int) -> ShaderSum:
-        self.check_normal(node, "Normal", groups)
+        normal = self.check_normal(node, "Normal", groups)
         self.multiscatter(node)  # Beckmann, its default, is noted when rough
         rows = shaders.refraction(
             self.colour(node, "Color", groups), self.scalar(node, "Roughness", groups),
             self.scalar(node, "IOR", groups, 1.45),
         )  # fmt: skip
-        return ShaderSum(_rows(rows))
+        return ShaderSum(_rows(_with_normal(rows, normal)))
 
     def translucent(self, node, groups: tuple, depth: int) -> ShaderSum:
-        self.check_normal(node, "Normal", groups)
-        return ShaderSum(_rows(shaders.translucent(self.colour(node, "Color", groups))))
+        normal = self.check_normal(node, "Normal", groups)
+        rows = shaders.translucent(self.colour(node, "Color", groups))
+        return ShaderSum(_rows(_with_normal(rows, normal)))
 
     def transparent(self, node, groups: tuple, depth: int) -> ShaderSum:
         colour = self.colour(node, "Color", groups, (1.0, 1.0, 1.0))
@@ -372,13 +384,18 @@ class NodeEvaluator:
             return None
         src, out = link.from_node, link.from_socket.name
         if src.bl_idname == "ShaderNodeFresnel":
-            self.check_normal(src, "Normal", inner)
+            self._view_normal(src, inner)
             return VIEW_FRESNEL, self.scalar(src, "IOR", inner, 1.5)
         if src.bl_idname == "ShaderNodeLayerWeight":
-            self.check_normal(src, "Normal", inner)
+            self._view_normal(src, inner)
             kind = VIEW_LAYER_FRESNEL if out == "Fresnel" else VIEW_LAYER_FACING
             return kind, self.scalar(src, "Blend", inner, 0.5)
         return None
+
+    def _view_normal(self, node, groups: tuple) -> None:
+        if self.check_normal(node, "Normal", groups) is not None:
+            self.programs.pop()
+            self.note(f"a perturbed Normal input of {node.bl_label} is not modelled yet")
 
     def add(self, node, groups: tuple, depth: int) -> ShaderSum:
         return self.surface(node.inputs[0], groups, depth + 1) + self.surface(
@@ -410,8 +427,10 @@ class NodeEvaluator:
         def c(name: str, default=DEFAULT_GREY) -> np.ndarray:
             return self.colour(node, name, groups, default)
 
-        for name in ("Normal", "Coat Normal"):
-            self.check_normal(node, name, groups)
+        normal = self.check_normal(node, "Normal", groups)
+        if self.check_normal(node, "Coat Normal", groups) is not None:
+            self.programs.pop()
+            self.note("a Normal Map or Bump on the Coat Normal is not modelled yet")
         self._check_tangent(node, groups, v("Anisotropic"))
         thin_wall = bool(self.value(node, "Thin Wall", groups, False))
         if (v("Sheen Weight") > 1e-5 or v("Subsurface Weight") > 1e-5
@@ -453,7 +472,9 @@ class NodeEvaluator:
             other, _ = shaders.principled(*args[:2], 0.9, *args[3:])
             rows = [{**r, "roughness_program": rough} if r.get("alpha") != o.get("alpha") else r
                     for r, o in zip(rows, other, strict=True)]  # fmt: skip
-        return ShaderSum(_rows(rows), emission, emission_program=lit)
+        coat_row = (1 if v("Alpha", 1.0) < 1 else 0) if v("Coat Weight") > WEIGHT_CUTOFF else None
+        return ShaderSum(_rows(_with_normal(rows, normal, coat_row)), emission,
+                         emission_program=lit)  # fmt: skip
 
     def _roughness_texture(self, node, groups: tuple, anisotropy: float) -> dict | None:
         """The program of a textured Roughness input (isotropic lobes only; else a note)."""

@@ -220,6 +220,28 @@ class TextureBuilder:
         colours = tuple(tuple(float(x) for x in e.color[:3]) for e in stops)
         return self.emit(("ramp", fac, positions, colours, ramp.interpolation)), "colour"
 
+    def _ShaderNodeNormalMap(self, node, out, groups):
+        if node.space != "TANGENT":
+            raise Unsupported(f"Normal Map in {node.space.lower()} space")
+        colour = self.input(node.inputs["Color"], groups, "colour")
+        strength = self.input(node.inputs["Strength"], groups, "value")
+        return self.emit(("normal_map", colour, strength, "tangent:" + node.uv_map)), "vector"
+
+    def _ShaderNodeBump(self, node, out, groups):
+        height_socket = node.inputs["Height"]
+        link, inner, _ = self.resolve(height_socket, groups)
+        if link is None:  # a constant height: the normal it is given, unchanged
+            return self.input(node.inputs["Normal"], groups, "vector", "@normal"), "vector"
+        sub = TextureBuilder(self.resolve, self.user)
+        height = {"ops": sub.ops, "images": sub.images,
+                  "output": sub.input(height_socket, groups, "value")}  # fmt: skip
+        strength = self.input(node.inputs["Strength"], groups, "value")
+        distance = self.input(node.inputs["Distance"], groups, "value")
+        normal_link = self.resolve(node.inputs["Normal"], groups)[0]
+        normal = -1 if normal_link is None else self.input(node.inputs["Normal"], groups, "vector")
+        op = ("bump", height, strength, distance, bool(node.invert), normal)
+        return self.emit(op), "vector"
+
     def _separate(self, node, out, groups, axes):
         vec = self.input(node.inputs[0], groups, "vector")
         return self.emit(("separate", vec, axes.index(out))), "value"

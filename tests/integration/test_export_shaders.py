@@ -15,7 +15,7 @@ bpy = pytest.importorskip("bpy")
 import scenes_bpy as sb  # noqa: E402
 
 from ember.engine.export import export_scene  # noqa: E402
-from ember.engine.export.shader_graph import NOTE_DISTRIBUTION, NOTE_NORMAL  # noqa: E402
+from ember.engine.export.shader_graph import NOTE_DISTRIBUTION  # noqa: E402
 from ember.kernel.scene import (  # noqa: E402
     CLOSURE_GLASS,
     CLOSURE_GLOSSY,
@@ -133,13 +133,15 @@ def bumped(name: str, textured: bool, normal_map: bool = False):
 
 def test_bump_and_normal_maps_warn_only_when_textured(scene):
     """A Bump of constant height and a Normal Map of the flat colour change nothing and say
-    nothing; textured ones are one line naming both materials (Noise drives nothing else)."""
+    nothing; ones driven by a texture not modelled (Noise) are one line naming both
+    materials."""
     mats = [bumped("flat bump", False), bumped("flat map", False, True),
             bumped("rough bump", True), bumped("rough map", True, True)]  # fmt: skip
     place(mats)
     sb.camera(scene)
     res = export()
-    assert res.warnings == [f"Materials 'rough bump', 'rough map': {NOTE_NORMAL} (2 objects)"]
+    note = "Noise Texture not modelled: the inputs it drives use their own values"
+    assert res.warnings == [f"Materials 'rough bump', 'rough map': {note} (2 objects)"]
 
 
 def test_closure_nodes_as_cycles_sets_them_up(scene):

@@ -164,7 +164,58 @@ def textured_emitter(tmp_path):
     return mat
 
 
+def glossy_principled(name: str):
+    mat = sb.principled_material(name, Base_Color=(0.6, 0.35, 0.2, 1.0), Roughness=0.3)
+    bsdf = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    return mat, bsdf
+
+
+def normal_map(tmp_path):
+    """A tangent-space Normal Map from a Non-Color image of tilts on a glossy Principled."""
+    mat, bsdf = glossy_principled("normal map")
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    rng = np.random.default_rng(13)
+    tilt = rng.uniform(-0.35, 0.35, (8, 16, 2))
+    colour = np.concatenate([0.5 + tilt, np.ones((8, 16, 1))], axis=2).astype(np.float32)
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = sb.float_image("tilts", colour, colorspace="Non-Color")
+    nmap = nodes.new("ShaderNodeNormalMap")
+    nmap.inputs["Strength"].default_value = 0.8
+    links.new(tex.outputs["Color"], nmap.inputs["Color"])
+    links.new(nmap.outputs["Normal"], bsdf.inputs["Normal"])
+    return mat
+
+
+def bump(tmp_path):
+    """A Bump of a smooth height, 0.05 sin(4 z) of object coordinates, on a glossy
+    Principled: Cycles' finite differences (Filter Width 0.1 pixels) and Ember's tend to the
+    same gradient for a height this smooth."""
+    mat, bsdf = glossy_principled("bump")
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    coords = nodes.new("ShaderNodeTexCoord")
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    scaled = nodes.new("ShaderNodeMath")
+    scaled.operation = "MULTIPLY"
+    scaled.inputs[1].default_value = 4.0
+    sine = nodes.new("ShaderNodeMath")
+    sine.operation = "SINE"
+    amplitude = nodes.new("ShaderNodeMath")
+    amplitude.operation = "MULTIPLY"
+    amplitude.inputs[1].default_value = 0.05
+    node = nodes.new("ShaderNodeBump")
+    node.inputs["Distance"].default_value = 1.0  # Blender's default, 0.001, hides the bump
+    links.new(coords.outputs["Object"], sep.inputs[0])
+    links.new(sep.outputs["Z"], scaled.inputs[0])
+    links.new(scaled.outputs[0], sine.inputs[0])
+    links.new(sine.outputs[0], amplitude.inputs[0])
+    links.new(amplitude.outputs[0], node.inputs["Height"])
+    links.new(node.outputs["Normal"], bsdf.inputs["Normal"])
+    return mat
+
+
 CASES = {
+    "normal-map": normal_map,
+    "bump": bump,
     "textured-emitter": textured_emitter,
     "ramp-on-roughness": ramp_on_roughness,
     "srgb-image-uv-sphere": srgb_image,
