@@ -701,7 +701,7 @@ class Scene:
 
 _TEXTURE_OPS = {"const", "attribute", "image", "checker", "mapping", "mix", "math", "invert",
                 "ramp", "gamma", "separate", "combine", "luminance", "average", "grey",
-                "normal_map", "bump"}  # fmt: skip
+                "normal_map", "bump", "noise", "voronoi"}  # fmt: skip
 
 
 def _texture_program(program: dict) -> dict:

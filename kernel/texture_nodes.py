@@ -18,6 +18,11 @@ Operations (name, *arguments):
                                              `image` indexes the program's images
     ("checker", vector, colour1, colour2, scale)
     ("mapping", kind, vector, location, rotation, scale)   kind POINT|TEXTURE|VECTOR|NORMAL
+    ("noise", vector, scale, detail, roughness, lacunarity, distortion, normalize, output)
+                                             Noise Texture (fBM, 3D; noise.py), `detail` a
+                                             number, output "fac" or "color"
+    ("voronoi", vector, scale, randomness, output)   Voronoi Texture (F1, Euclidean, 3D),
+                                             output "distance", "color" or "position"
     ("mix", blend, factor, a, b, clamp)      Mix (colour) / MixRGB
     ("math", op, a, b, c, clamp)             Math (values)
     ("invert", factor, colour)
@@ -42,6 +47,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import noise
 from .textures import lookup, srgb_to_linear
 
 F32 = np.float32
@@ -113,6 +119,25 @@ class Evaluator:
             return np.where(length > 0, out / np.where(length > 0, length, 1), 0).astype(F32)
         out = np.einsum("ijn,jn->in", r, v * s)
         return (out + t if kind == "POINT" else out).astype(F32)
+
+    def _noise(self, regs, program, vector, scale, detail, roughness, lacunarity, distortion,
+               normalize, output):  # fmt: skip
+        p = regs[vector] * regs[scale][0]
+        value, colour = noise.noise_texture(
+            p, detail, regs[roughness][0], regs[lacunarity][0], regs[distortion][0], normalize,
+            output == "color",
+        )  # fmt: skip
+        return colour if output == "color" else value[None]
+
+    def _voronoi(self, regs, program, vector, scale, randomness, output):
+        s = regs[scale][0]
+        randomness = np.clip(regs[randomness][0], 0, 1)
+        distance, colour, position = noise.voronoi_f1(regs[vector] * s, randomness)
+        if output == "distance":
+            return distance[None]
+        if output == "color":
+            return colour
+        return _safe_divide(position, np.broadcast_to(s, position.shape))
 
     # ---- colour and value utilities -----------------------------------------------------------
     def _mix(self, regs, program, blend, factor, a, b, clamp):

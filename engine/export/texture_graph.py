@@ -171,6 +171,37 @@ class TextureBuilder:
             ), "value"
         return reg, "colour"
 
+    def _ShaderNodeTexNoise(self, node, out, groups):
+        if node.noise_dimensions != "3D" or getattr(node, "noise_type", "FBM") != "FBM":
+            raise Unsupported(f"Noise Texture {node.noise_dimensions} "
+                              f"{getattr(node, 'noise_type', 'FBM').title()}")  # fmt: skip
+        if self.resolve(node.inputs["Detail"], groups)[0] is not None:
+            raise Unsupported("Noise Texture with a linked Detail")
+        vector = self.input(node.inputs["Vector"], groups, "vector", "generated")
+        regs = [self.input(node.inputs[name], groups, "value")
+                for name in ("Scale", "Roughness", "Lacunarity", "Distortion")]  # fmt: skip
+        detail = float(node.inputs["Detail"].default_value)
+        output = "color" if out == "Color" else "fac"
+        op = ("noise", vector, regs[0], detail, *regs[1:], bool(node.normalize), output)
+        return self.emit(op), "colour" if output == "color" else "value"
+
+    def _ShaderNodeTexVoronoi(self, node, out, groups):
+        if (node.voronoi_dimensions != "3D" or node.feature != "F1"
+                or node.distance != "EUCLIDEAN" or getattr(node, "normalize", False)):  # fmt: skip
+            raise Unsupported(f"Voronoi Texture {node.voronoi_dimensions} {node.feature} "
+                              f"{node.distance.title()}")  # fmt: skip
+        detail = node.inputs.get("Detail")
+        if detail is not None and (self.resolve(detail, groups)[0] is not None
+                                   or detail.default_value != 0):  # fmt: skip
+            raise Unsupported("Voronoi Texture with Detail")
+        if out not in ("Distance", "Color", "Position"):
+            raise Unsupported(f"Voronoi Texture {out}")
+        vector = self.input(node.inputs["Vector"], groups, "vector", "generated")
+        scale = self.input(node.inputs["Scale"], groups, "value")
+        randomness = self.input(node.inputs["Randomness"], groups, "value")
+        op = ("voronoi", vector, scale, randomness, out.lower())
+        return self.emit(op), {"Distance": "value", "Color": "colour"}.get(out, "vector")
+
     def _ShaderNodeMix(self, node, out, groups):
         if node.data_type != "RGBA":
             raise Unsupported(f"Mix ({node.data_type.lower()})")

@@ -1,6 +1,7 @@
 """Cycles parity of textured materials: Ember's image of an exported scene agrees with Cycles'
-for an sRGB 8-bit image on a UV sphere, a float Non-Color image, a Checker texture through
-Mapping, vertex colours, and utility nodes (Color Ramp, Math, Mix) between them.
+for an sRGB 8-bit image on a UV sphere, a float Non-Color image, Checker, Noise and Voronoi
+textures through Mapping, vertex colours, utility nodes (Color Ramp, Math, Mix) between them,
+a Color Ramp on roughness, a Normal Map, a Bump and a textured emitter.
 
 Each scene is test_material_parity.py's stage (the textured material on a sphere over a grey
 floor, an area light, a dim world), rendered and compared the same way: the image mean per
@@ -213,7 +214,34 @@ def bump(tmp_path):
     return mat
 
 
+def procedural_through_mapping(node_type: str, output: str, **inputs):
+    """Object coordinates -> Mapping (rotation and scale) -> a procedural texture's `output`."""
+
+    def make(tmp_path):
+        def build(nodes, links):
+            coords = nodes.new("ShaderNodeTexCoord")
+            mapping = nodes.new("ShaderNodeMapping")
+            mapping.inputs["Rotation"].default_value = (0.4, -0.2, 0.9)
+            mapping.inputs["Scale"].default_value = (1.2, 0.8, 1.5)
+            tex = nodes.new(node_type)
+            for name, value in inputs.items():
+                tex.inputs[name].default_value = value
+            links.new(coords.outputs["Object"], mapping.inputs["Vector"])
+            links.new(mapping.outputs["Vector"], tex.inputs["Vector"])
+            return tex.outputs[output]
+
+        return textured_material(node_type, build)
+
+    return make
+
+
 CASES = {
+    "noise-through-mapping": procedural_through_mapping(
+        "ShaderNodeTexNoise", "Color", Scale=2.5, Detail=3.0, Roughness=0.6, Distortion=0.4
+    ),
+    "voronoi-through-mapping": procedural_through_mapping(
+        "ShaderNodeTexVoronoi", "Color", Scale=3.0, Randomness=0.8
+    ),
     "normal-map": normal_map,
     "bump": bump,
     "textured-emitter": textured_emitter,

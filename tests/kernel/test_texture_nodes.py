@@ -222,3 +222,39 @@ def test_an_emitters_selection_weight_is_its_mean_texture():
     tri = ps.lights.triangles
     mean = tri.power / (np.pi * tri.area * 2.0)  # two-sided mesh emitters, unit emission
     assert np.all(mean > 3 * 0.2) and np.all(mean < 3 * 4.0)  # between the two colours' sums
+
+
+def test_noise_is_continuous_and_normalised():
+    from ember.kernel import noise
+
+    rng = np.random.default_rng(2)
+    p = rng.uniform(-50, 50, (3, 2000)).astype(np.float32)
+    s = noise.snoise_3d(p)
+    assert np.abs(s).max() <= 1.0 and s.std() > 0.1
+    # Continuous: a tiny step changes it by at most its gradient bound times the step.
+    step = noise.snoise_3d(p + np.float32(1e-3)) - s
+    assert np.abs(step).max() < 0.02
+    value, colour = noise.noise_texture(p, 2.0, 0.5, 2.0, 0.0, True, True)
+    assert 0 <= value.min() and value.max() <= 1 and colour.shape == (3, 2000)
+    np.testing.assert_array_equal(colour[0], value)
+    # Lattice points are zeros of gradient noise.
+    lattice = np.floor(p)
+    np.testing.assert_allclose(noise.perlin_3d(lattice), 0.0, atol=1e-6)
+
+
+def test_voronoi_finds_the_nearest_feature_point():
+    from ember.kernel import noise
+
+    rng = np.random.default_rng(4)
+    p = rng.uniform(-5, 5, (3, 500)).astype(np.float32)
+    distance, colour, position = noise.voronoi_f1(p, 1.0)
+    np.testing.assert_allclose(np.linalg.norm(position - p, axis=0), distance, atol=1e-5)
+    # Brute force over the 5^3 cells around each point finds nothing nearer.
+    cells = np.floor(p).astype(np.int32)
+    best = np.full(500, np.inf)
+    for o in np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3), -1).reshape(-1, 3):
+        c = cells + o[:, None]
+        point = c + noise.hash_int3_to_float3(c)
+        best = np.minimum(best, np.linalg.norm(point - p, axis=0))
+    np.testing.assert_allclose(distance, best, atol=1e-5)
+    assert ((0 <= colour) & (colour <= 1)).all()
