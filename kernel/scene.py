@@ -701,7 +701,8 @@ class Scene:
 
 _TEXTURE_OPS = {"const", "attribute", "image", "checker", "mapping", "mix", "math", "invert",
                 "ramp", "gamma", "separate", "combine", "luminance", "average", "grey",
-                "normal_map", "bump", "noise", "voronoi"}  # fmt: skip
+                "normal_map", "bump", "noise", "voronoi", "gradient", "hsv", "bright_contrast",
+                "vector_math"}  # fmt: skip
 
 
 def _texture_program(program: dict) -> dict:

@@ -23,7 +23,11 @@ Operations (name, *arguments):
                                              number, output "fac" or "color"
     ("voronoi", vector, scale, randomness, output)   Voronoi Texture (F1, Euclidean, 3D),
                                              output "distance", "color" or "position"
+    ("gradient", vector, kind)               Gradient Texture (svm/gradient.h), a value
     ("mix", blend, factor, a, b, clamp)      Mix (colour) / MixRGB
+    ("hsv", colour, factor, hue, saturation, value)   Hue/Saturation/Value (svm/hsv.h)
+    ("bright_contrast", colour, bright, contrast)     Brightness/Contrast
+    ("vector_math", op, a, b, c, scale, output)       Vector Math, output "vector" | "value"
     ("math", op, a, b, c, clamp)             Math (values)
     ("invert", factor, colour)
     ("ramp", factor, positions, colours, interpolation)    Color Ramp (CONSTANT | LINEAR)
@@ -139,7 +143,28 @@ class Evaluator:
             return colour
         return _safe_divide(position, np.broadcast_to(s, position.shape))
 
+    def _gradient(self, regs, program, vector, kind):
+        return np.clip(gradient(kind, regs[vector]), 0, 1)[None].astype(F32)
+
     # ---- colour and value utilities -----------------------------------------------------------
+    def _hsv(self, regs, program, colour, factor, hue, saturation, value):
+        c = regs[colour]
+        h, s, v = rgb_to_hsv(c)
+        h = np.mod(h + regs[hue][0] + F32(0.5), 1)  # fractf
+        s = np.clip(s * regs[saturation][0], 0, 1)
+        out = hsv_to_rgb(h, s, v * regs[value][0])
+        t = regs[factor][0]
+        return np.maximum(t * out + (1 - t) * c, 0).astype(F32)
+
+    def _bright_contrast(self, regs, program, colour, bright, contrast):
+        a = 1 + regs[contrast][0]
+        b = regs[bright][0] - regs[contrast][0] * F32(0.5)
+        return np.maximum(a * regs[colour] + b, 0).astype(F32)
+
+    def _vector_math(self, regs, program, op, a, b, c, scale, output):
+        out = vector_math(op, regs[a], regs[b], regs[c], regs[scale][0])
+        return out.astype(F32) if output == "vector" or out.shape[0] == 1 else out[:1]
+
     def _mix(self, regs, program, blend, factor, a, b, clamp):
         t = np.clip(regs[factor][0], 0, 1)
         out = mix_colours(blend, t, regs[a], regs[b])
@@ -234,6 +259,99 @@ def _barycentric_step(delta: np.ndarray, e1: np.ndarray, e2: np.ndarray):
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.nan_to_num(1 / (d00 * d11 - d01 * d01))
     return (d11 * d20 - d01 * d21) * inv, (d00 * d21 - d01 * d20) * inv
+
+
+def gradient(kind: str, p: np.ndarray) -> np.ndarray:
+    """(N,) Gradient Texture before clamping (svm/gradient.h)."""
+    x, y, z = p
+    if kind == "LINEAR":
+        return x
+    if kind == "QUADRATIC":
+        return np.maximum(x, 0) ** 2
+    if kind == "EASING":
+        r = np.clip(x, 0, 1)
+        t = r * r
+        return 3 * t - 2 * t * r
+    if kind == "DIAGONAL":
+        return (x + y) * F32(0.5)
+    if kind == "RADIAL":
+        return np.arctan2(y, x) / F32(2 * np.pi) + F32(0.5)
+    # Biased so that unit vectors give exactly 0 (as Cycles).
+    r = np.maximum(F32(0.999999) - np.sqrt(x * x + y * y + z * z), 0)
+    if kind == "QUADRATIC_SPHERE":
+        return r * r
+    if kind == "SPHERICAL":
+        return r
+    raise ValueError(f"gradient type {kind!r} is not supported")
+
+
+GRADIENT_KINDS = ("LINEAR", "QUADRATIC", "EASING", "DIAGONAL", "RADIAL", "QUADRATIC_SPHERE",
+                  "SPHERICAL")  # fmt: skip
+
+
+def rgb_to_hsv(c: np.ndarray):
+    """Hue, saturation, value of (3, N) colours (Smith 1978, "Color Gamut Transform Pairs";
+    Cycles' util/color.h)."""
+    cmax, cmin = c.max(axis=0), c.min(axis=0)
+    delta = cmax - cmin
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(cmax != 0, delta / np.where(cmax != 0, cmax, 1), 0)
+        k = (cmax - c) / np.where(delta != 0, delta, 1)
+    h = np.where(
+        c[0] == cmax, k[2] - k[1], np.where(c[1] == cmax, 2 + k[0] - k[2], 4 + k[1] - k[0])
+    )
+    h = h / 6
+    h = np.where(h < 0, h + 1, h)
+    return np.where(s != 0, h, 0), s, cmax
+
+
+def hsv_to_rgb(h, s, v) -> np.ndarray:
+    h = np.where(h == 1, 0, h) * 6
+    i = np.floor(h)
+    f = h - i
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    choices = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)]
+    out = np.stack(choices[5])
+    for k in range(4, -1, -1):
+        out = np.where(i == k, np.stack(choices[k]), out)
+    return np.where(s != 0, out, np.stack([v, v, v]))
+
+
+def vector_math(op: str, a, b, c, scale) -> np.ndarray:
+    """(3, N) or (1, N) Vector Math (svm/math_util.h, svm_math_vector), common operations."""
+    with np.errstate(all="ignore"):
+        if op in ("ADD", "SUBTRACT", "MULTIPLY", "MINIMUM", "MAXIMUM"):
+            fn = {"ADD": np.add, "SUBTRACT": np.subtract, "MULTIPLY": np.multiply,
+                  "MINIMUM": np.minimum, "MAXIMUM": np.maximum}[op]  # fmt: skip
+            return fn(a, b)
+        if op == "DIVIDE":
+            return _safe_divide(a, b)
+        if op == "MULTIPLY_ADD":
+            return a * b + c
+        if op == "CROSS_PRODUCT":
+            return np.cross(a, b, axis=0)
+        if op == "SCALE":
+            return a * scale
+        if op == "NORMALIZE":
+            return _normalized(a, np.zeros_like(a))
+        if op == "ABSOLUTE":
+            return np.abs(a)
+        if op == "FLOOR":
+            return np.floor(a)
+        if op == "FRACTION":
+            return a - np.floor(a)
+        if op == "DOT_PRODUCT":
+            return (a * b).sum(axis=0, keepdims=True)
+        if op == "LENGTH":
+            return np.sqrt((a * a).sum(axis=0, keepdims=True))
+        if op == "DISTANCE":
+            return np.sqrt(((a - b) ** 2).sum(axis=0, keepdims=True))
+    raise ValueError(f"vector math operation {op!r} is not supported")
+
+
+VECTOR_MATH_OPS = ("ADD", "SUBTRACT", "MULTIPLY", "MINIMUM", "MAXIMUM", "DIVIDE", "MULTIPLY_ADD",
+                   "CROSS_PRODUCT", "SCALE", "NORMALIZE", "ABSOLUTE", "FLOOR", "FRACTION",
+                   "DOT_PRODUCT", "LENGTH", "DISTANCE")  # fmt: skip
 
 
 def euler_matrices(euler: np.ndarray) -> np.ndarray:

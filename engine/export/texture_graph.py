@@ -3,19 +3,27 @@
 
 `TextureBuilder.build(socket, groups)` walks back from an input socket through reroutes and node
 groups, giving each node output one register. Nodes it knows: Image Texture (flat projection),
-Checker Texture, Texture Coordinate (UV, Generated, Object), UV Map, Color Attribute, Attribute
-(a UV map or colour attribute of the mesh), Mapping, Mix (colour) and the legacy MixRGB, Math,
-Invert Color, Color Ramp, Gamma, Separate / Combine XYZ and RGB, RGB and Value. Unlinked
-vectors take Blender's defaults: UV for an Image Texture, Generated for the procedural
-textures. Anything else (Noise, Voronoi, other projections, Normal or Camera coordinates...)
-makes the whole input fall back to the socket's own value, with a note naming the node.
+Checker, Gradient, Noise (fBM 3D) and Voronoi (F1 3D) textures, Texture Coordinate (UV,
+Generated, Object), UV Map, Color Attribute, Attribute (a UV map or colour attribute of the
+mesh), Mapping, Mix (colour) and the legacy MixRGB, Math, Vector Math, Invert Color, Color Ramp,
+Gamma, Hue/Saturation/Value, Brightness/Contrast, Separate / Combine XYZ and RGB, RGB and
+Value, Normal Map (tangent space) and Bump. Unlinked vectors take Blender's defaults: UV for
+an Image Texture, Generated for the procedural textures. Anything else (Wave, Magic, other
+Noise and Voronoi modes, other projections, Normal or Camera coordinates...) makes the whole
+input fall back to the socket's own value, with a note naming the node.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ...kernel.texture_nodes import MATH_OPS, MIX_BLENDS, RAMP_INTERPOLATIONS
+from ...kernel.texture_nodes import (
+    GRADIENT_KINDS,
+    MATH_OPS,
+    MIX_BLENDS,
+    RAMP_INTERPOLATIONS,
+    VECTOR_MATH_OPS,
+)
 from .images import image_rgb
 from .report import ExportWarnings
 
@@ -201,6 +209,38 @@ class TextureBuilder:
         randomness = self.input(node.inputs["Randomness"], groups, "value")
         op = ("voronoi", vector, scale, randomness, out.lower())
         return self.emit(op), {"Distance": "value", "Color": "colour"}.get(out, "vector")
+
+    def _ShaderNodeTexGradient(self, node, out, groups):
+        if node.gradient_type not in GRADIENT_KINDS:
+            raise Unsupported(f"Gradient Texture {node.gradient_type.title()}")
+        vector = self.input(node.inputs["Vector"], groups, "vector", "generated")
+        value = self.emit(("gradient", vector, node.gradient_type))
+        return (value, "value") if out == "Fac" else (self.emit(("grey", value)), "colour")
+
+    def _ShaderNodeHueSaturation(self, node, out, groups):
+        args = [self.input(node.inputs[name], groups, "value")
+                for name in ("Fac", "Hue", "Saturation", "Value")]  # fmt: skip
+        colour = self.input(node.inputs["Color"], groups, "colour")
+        return self.emit(("hsv", colour, *args)), "colour"
+
+    def _ShaderNodeBrightContrast(self, node, out, groups):
+        colour = self.input(node.inputs["Color"], groups, "colour")
+        bright = self.input(node.inputs["Bright"], groups, "value")
+        contrast = self.input(node.inputs["Contrast"], groups, "value")
+        return self.emit(("bright_contrast", colour, bright, contrast)), "colour"
+
+    def _ShaderNodeVectorMath(self, node, out, groups):
+        if node.operation not in VECTOR_MATH_OPS:
+            raise Unsupported(f"Vector Math {node.operation.title()}")
+        vectors = [s for s in node.inputs if s.type == "VECTOR"]
+        a, b, c = (self.input(vectors[i], groups, "vector") for i in range(3))
+        # Unavailable sockets are not found by name: look for it among all.
+        scale_socket = next((s for s in node.inputs if s.identifier == "Scale"), None)
+        scale = (self.const(1.0) if scale_socket is None
+                 else self.input(scale_socket, groups, "value"))  # fmt: skip
+        output = "value" if out == "Value" else "vector"
+        op = ("vector_math", node.operation, a, b, c, scale, output)
+        return self.emit(op), output
 
     def _ShaderNodeMix(self, node, out, groups):
         if node.data_type != "RGBA":

@@ -235,7 +235,46 @@ def procedural_through_mapping(node_type: str, output: str, **inputs):
     return make
 
 
+def utilities(tmp_path):
+    """Gradient (spherical, of object coordinates) -> Hue/Saturation -> Brightness/Contrast,
+    mixed with a colour from Vector Math (cross product of object coordinates and a vector)."""
+
+    def build(nodes, links):
+        coords = nodes.new("ShaderNodeTexCoord")
+        grad = nodes.new("ShaderNodeTexGradient")
+        grad.gradient_type = "SPHERICAL"
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = (0.9, 0.2, 0.1, 1.0)
+        ramp.color_ramp.elements[1].color = (0.1, 0.3, 0.9, 1.0)
+        hsv = nodes.new("ShaderNodeHueSaturation")
+        hsv.inputs["Hue"].default_value = 0.3
+        hsv.inputs["Saturation"].default_value = 0.7
+        bc = nodes.new("ShaderNodeBrightContrast")
+        bc.inputs["Bright"].default_value = 0.05
+        bc.inputs["Contrast"].default_value = 0.4
+        vmath = nodes.new("ShaderNodeVectorMath")
+        vmath.operation = "CROSS_PRODUCT"
+        vmath.inputs[1].default_value = (0.3, 0.5, 0.8)
+        absolute = nodes.new("ShaderNodeVectorMath")
+        absolute.operation = "ABSOLUTE"
+        mix = nodes.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        mix.inputs["Factor"].default_value = 0.4
+        links.new(coords.outputs["Object"], grad.inputs["Vector"])
+        links.new(grad.outputs["Fac"], ramp.inputs["Fac"])
+        links.new(ramp.outputs["Color"], hsv.inputs["Color"])
+        links.new(hsv.outputs["Color"], bc.inputs["Color"])
+        links.new(coords.outputs["Object"], vmath.inputs[0])
+        links.new(vmath.outputs["Vector"], absolute.inputs[0])
+        links.new(bc.outputs["Color"], mix.inputs[6])
+        links.new(absolute.outputs["Vector"], mix.inputs[7])
+        return mix.outputs[2]
+
+    return textured_material("utilities", build)
+
+
 CASES = {
+    "gradient-hsv-contrast-vector-math": utilities,
     "noise-through-mapping": procedural_through_mapping(
         "ShaderNodeTexNoise", "Color", Scale=2.5, Detail=3.0, Roughness=0.6, Distortion=0.4
     ),
