@@ -124,7 +124,7 @@ def bumped(name: str, textured: bool, normal_map: bool = False):
     nt = mat.node_tree
     node = nt.nodes.new("ShaderNodeNormalMap" if normal_map else "ShaderNodeBump")
     if textured:
-        tex = nt.nodes.new("ShaderNodeTexNoise")
+        tex = nt.nodes.new("ShaderNodeTexMagic")
         nt.links.new(tex.outputs["Color" if normal_map else "Fac"],
                      node.inputs["Color" if normal_map else "Height"])  # fmt: skip
     nt.links.new(node.outputs[0], nt.nodes["Diffuse BSDF"].inputs["Normal"])
@@ -133,14 +133,14 @@ def bumped(name: str, textured: bool, normal_map: bool = False):
 
 def test_bump_and_normal_maps_warn_only_when_textured(scene):
     """A Bump of constant height and a Normal Map of the flat colour change nothing and say
-    nothing; ones driven by a texture not modelled (Noise) are one line naming both
+    nothing; ones driven by a texture not modelled (Magic) are one line naming both
     materials."""
     mats = [bumped("flat bump", False), bumped("flat map", False, True),
             bumped("rough bump", True), bumped("rough map", True, True)]  # fmt: skip
     place(mats)
     sb.camera(scene)
     res = export()
-    note = "Noise Texture not modelled: the inputs it drives use their own values"
+    note = "Magic Texture not modelled: the inputs it drives use their own values"
     assert res.warnings == [f"Materials 'rough bump', 'rough map': {note} (2 objects)"]
 
 

@@ -48,12 +48,12 @@ def test_a_node_not_modelled_is_one_note_and_the_socket_value(ember_engine):
     stage(ember_engine)
 
     def noise(nodes, links):
-        return nodes.new("ShaderNodeTexNoise").outputs["Color"]
+        return nodes.new("ShaderNodeTexMagic").outputs["Color"]
 
     plane_with(textured_material("noisy", noise))
     result = export_scene(sb.depsgraph())
     assert result.scene.materials.textures == ()
-    assert any("Noise Texture not modelled" in w for w in result.warnings), result.warnings
+    assert any("Magic Texture not modelled" in w for w in result.warnings), result.warnings
 
 
 def test_untextured_scenes_export_no_attributes(ember_engine):
