@@ -54,7 +54,7 @@ def uses_node_tree(idblock) -> bool:
 def evaluate_material(material) -> tuple:
     """(kind, albedo (3,), emission (3,), closure rows, notes, emission program or None) for
     one Blender material."""
-    ev = NodeEvaluator(material.name)
+    ev = NodeEvaluator(material)
     if not uses_node_tree(material):
         shader = ShaderSum(emission=np.zeros(3))
         kind, albedo = MATERIAL_DIFFUSE, np.clip(_rgb(material.diffuse_color), 0, 1)
@@ -155,6 +155,14 @@ class MaterialTable:
                 return i
         self.programs.append(program)
         return len(self.programs) - 1
+
+    def bake_spec(self, name: str) -> dict | None:
+        """What attribute `name` bakes (shader_graph.NodeEvaluator._bake_program), or None."""
+        for program in self.programs:
+            spec = program.get("bake")
+            if spec is not None and program["ops"][0][1] == name:
+                return spec
+        return None
 
     def attribute_names(self, rows) -> set[str]:
         """The mesh attributes the texture programs of material rows `rows` read."""

@@ -18,7 +18,9 @@ import numpy as np
 
 from ...kernel import Mesh
 from ...kernel.scene import MAX_COORDINATE
+from . import surface_bake
 from .materials import MaterialTable
+from .surface_bake import ATTRIBUTE_PREFIX, BakeJob
 
 
 @dataclass(frozen=True)
@@ -231,12 +233,18 @@ class MeshCache:
             self.reads += 1
         return data
 
-    def attributes(self, obj, names: set[str]) -> dict[str, np.ndarray]:
-        """The per-corner attributes `names` of an evaluated object's mesh, read once."""
+    def attributes(self, obj, names: set[str], baker=None) -> dict[str, np.ndarray]:
+        """The per-corner attributes `names` of an evaluated object's mesh, read once; those
+        named "bake:..." baked by `baker` (MeshCollector.bake)."""
         key = (self.key(obj), frozenset(names))
         values = self.attribute_entries.get(key)
         if values is None:
-            values = self.attribute_entries[key] = read_attributes(obj.data, self.get(obj), names)
+            data = self.get(obj)
+            values = read_attributes(obj.data, data, names)
+            baked = sorted(n for n in names if n.startswith(ATTRIBUTE_PREFIX))
+            if baked and baker is not None:
+                values.update(baker(obj, data, baked))
+            self.attribute_entries[key] = values
         return values
 
     def keep_only(self, keys: set) -> None:
@@ -282,6 +290,50 @@ class MeshCollector:
         self.used_keys.add(self.cache.key(obj))
         return self.cache.get(obj)
 
+    def bake(self, obj, data: MeshData, names: list[str]) -> dict[str, np.ndarray]:
+        """Corner colours of the baked inputs `names` on this mesh (surface_bake.py); where
+        baking fails, the inputs' own values, with a warning."""
+        mesh = obj.data
+        uv = {
+            layer.name: _corner_values(mesh, data, "uv:" + layer.name) for layer in mesh.uv_layers
+        }
+        colours = {a.name: _corner_values(mesh, data, "color:" + a.name)
+                   for a in mesh.color_attributes}  # fmt: skip
+        texspace = (tuple(mesh.texspace_location), tuple(mesh.texspace_size))
+        specs = [self.materials.bake_spec(n) for n in names]
+        jobs = [
+            BakeJob(
+                spec["material"],
+                spec["node"],
+                spec["input"],
+                name,
+                data.positions,
+                data.triangles,
+                {k: v for k, v in uv.items() if v is not None},
+                {k: v for k, v in colours.items() if v is not None},
+                texspace,
+            )  # fmt: skip
+            for name, spec in zip(names, specs, strict=True)
+            if spec is not None
+        ]
+        try:
+            baked = surface_bake.bake(jobs)
+        except surface_bake.BakeFailed as exc:
+            self.materials.warnings.add(
+                f"Object '{obj.name}': material inputs could not be baked ({exc}): their own "
+                "values are used", obj.name,
+            )  # fmt: skip
+            baked = None
+        out = {}
+        for job, spec, values in zip(jobs, [s for s in specs if s is not None],
+                                     baked or [None] * len(jobs), strict=True):  # fmt: skip
+            if values is None:
+                values = np.broadcast_to(
+                    np.append(spec["default"], 1.0), (data.triangle_count, 3, 4)
+                )
+            out[job.name] = np.ascontiguousarray(values, np.float32)
+        return out
+
     @property
     def mesh_count(self) -> int:
         """Distinct meshes with triangles that this export placed."""
@@ -306,7 +358,7 @@ class MeshCollector:
         self.materials.used_by(set(rows[np.minimum(data.used_slots, rows.size - 1)]), user)
         mat_ids = rows[np.minimum(data.slots, rows.size - 1)].astype(np.int32)
         names = self.materials.attribute_names(set(mat_ids.tolist())) if obj is not None else ()
-        attributes = dict(self.cache.attributes(obj, names)) if names else {}
+        attributes = dict(self.cache.attributes(obj, names, self.bake)) if names else {}
         for name, values in attributes.items():
             if name.startswith("tangent:"):  # directions, transformed as Cycles: as normals
                 xyz = _transform_normals(values[..., :3].reshape(-1, 3), m3).reshape(-1, 3, 3)

@@ -7,8 +7,9 @@ closure carries along; Add Shader sums; node groups (any depth) and reroutes are
 through. Inputs are constants (their own values, RGB and Value nodes, group inputs), or
 texture programs where texture and utility nodes drive them (texture_graph.py): a Base Color
 or Color (the closure's weight per point), a Roughness (its width per point), an emission
-colour, and a Normal fed by a Normal Map or a Bump. Any other input driven by nodes, or a
-node the programs do not model, uses the socket's own value, and a note says so. Normal inputs
+colour, and a Normal fed by a Normal Map or a Bump. Where a node there is not one the programs
+model, Cycles bakes that input to the mesh's corners (surface_bake.py); other inputs driven by
+nodes, and inputs inside node groups, use the socket's own value. A note says which. Normal inputs
 left unlinked, or fed by a Bump of constant height or a Normal Map of the default colour, are
 the shading normal.
 """
@@ -30,6 +31,7 @@ from ...kernel.scene import (
     VIEW_SLOTS,
 )
 from ...kernel.shaders import WEIGHT_CUTOFF
+from .surface_bake import attribute_name
 from .texture_graph import TextureBuilder, Unsupported
 
 DEFAULT_GREY = (0.8, 0.8, 0.8)  # Cycles' default surface (scene/shader.cpp: diffuse 0.8)
@@ -190,9 +192,10 @@ def resolve(socket, groups: tuple):
 class NodeEvaluator:
     """Evaluates shader node trees into ShaderSums, collecting what it approximates."""
 
-    def __init__(self, user: str = "") -> None:
+    def __init__(self, material=None) -> None:
         self.notes: list[str] = []
-        self.user = user  # the material's name, for image warnings
+        self.material = material  # the bpy Material evaluated (bakes need it), or None
+        self.user = "" if material is None else material.name  # for image warnings
         self.programs: list[dict] = []  # texture programs built (rows carry them as "program")
 
     def note(self, text: str) -> None:
@@ -227,10 +230,28 @@ class NodeEvaluator:
         try:
             program = TextureBuilder(resolve, self.user).build(sock, groups)
         except Unsupported as exc:
-            self.note(f"{exc} not modelled: the inputs it drives use their own values")
-            return None
+            program = self._bake_program(node, sock, link, groups, str(exc))
+            if program is None:
+                return None
         self.programs.append(program)
         return program
+
+    def _bake_program(self, node, sock, link, groups: tuple, what: str) -> dict | None:
+        """A program reading the input baked by Cycles to the mesh's corners (surface_bake.py),
+        for an input of the material's own tree; None (and a note) inside a node group, for a
+        Normal input, or without a material to bake."""
+        direct = link.to_node.as_pointer() == node.as_pointer()
+        if groups or self.material is None or sock.type == "VECTOR" or not direct:
+            self.note(f"{what} not modelled: the inputs it drives use their own values")
+            return None
+        self.note(f"{what} not modelled: baked by Cycles to the mesh's corners (detail finer "
+                  "than the mesh is lost)")  # fmt: skip
+        name = attribute_name(self.material.name, node.name, sock.identifier)
+        default = getattr(sock, "default_value", 0.0)
+        default = (default,) * 3 if np.isscalar(default) else tuple(default)[:3]
+        spec = {"material": self.material, "node": node.name, "input": sock.identifier,
+                "default": tuple(float(x) for x in default)}  # fmt: skip
+        return {"ops": [("attribute", name)], "images": [], "output": 0, "bake": spec}
 
     def colour(self, node, name: str, groups: tuple = (), default=DEFAULT_GREY) -> np.ndarray:
         return _rgb(self.value(node, name, groups, default))

@@ -9,8 +9,9 @@ mesh), Mapping, Mix (colour) and the legacy MixRGB, Math, Vector Math, Invert Co
 Gamma, Hue/Saturation/Value, Brightness/Contrast, Separate / Combine XYZ and RGB, RGB and
 Value, Normal Map (tangent space) and Bump. Unlinked vectors take Blender's defaults: UV for
 an Image Texture, Generated for the procedural textures. Anything else (Wave, Magic, other
-Noise and Voronoi modes, other projections, Normal or Camera coordinates...) makes the whole
-input fall back to the socket's own value, with a note naming the node.
+Noise and Voronoi modes, other projections, Normal or Camera coordinates...) raises
+Unsupported: the material's input is then baked by Cycles (surface_bake.py) or uses the socket's
+own value, with a note naming the node.
 """
 
 from __future__ import annotations

@@ -134,12 +134,13 @@ def _baked_map(world, width: int, height: int, should_stop) -> np.ndarray | None
     return rgb
 
 
-def _command(args: list[str]) -> list[str]:
+def _command(args: list[str], script: str = _SCRIPT) -> list[str]:
+    """Blender running `script` with `args`: Blender itself, or this Python with bpy."""
     binary = bpy.app.binary_path
     if binary and Path(binary).exists() and not Path(binary).name.startswith("python"):
         return [binary, "-b", "--factory-startup", "--python-exit-code", "1",
-                "--python-expr", _SCRIPT, "--", *args]  # fmt: skip
-    return [sys.executable, "-c", _SCRIPT, *args]
+                "--python-expr", script, "--", *args]  # fmt: skip
+    return [sys.executable, "-c", script, *args]
 
 
 def _run(command: list[str], log_path: str, should_stop) -> bool:

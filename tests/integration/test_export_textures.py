@@ -44,16 +44,42 @@ def test_uvs_reach_the_kernel_per_corner(ember_engine, tmp_path):
     assert corners == {tuple(np.round(c, 6)) for c in uv.reshape(-1, 2)}
 
 
-def test_a_node_not_modelled_is_one_note_and_the_socket_value(ember_engine):
+def test_a_node_not_modelled_is_baked_to_the_corners_and_said_once(ember_engine):
     stage(ember_engine)
 
-    def noise(nodes, links):
+    def magic(nodes, links):
         return nodes.new("ShaderNodeTexMagic").outputs["Color"]
 
-    plane_with(textured_material("noisy", noise))
+    obj = plane_with(textured_material("magic", magic))
+    result = export_scene(sb.depsgraph())
+    (program,) = result.scene.materials.textures
+    (name,) = [op[1] for op in program["ops"] if op[0] == "attribute"]
+    assert name.startswith("bake:")
+    baked = result.scene.mesh.attributes[name]
+    plane = result.scene.mesh.material_ids == result.scene.mesh.material_ids.max()
+    assert baked[plane].shape == (2, 3, 4) and len(obj.data.polygons) == 1
+    assert 0 < baked[plane][..., :3].max() and np.isfinite(baked).all()
+    notes = [w for w in result.warnings if "Magic Texture not modelled: baked by Cycles" in w]
+    assert len(notes) == 1, result.warnings
+
+
+def test_a_node_not_modelled_inside_a_group_uses_the_socket_value(ember_engine):
+    stage(ember_engine)
+    group = bpy.data.node_groups.new("wrapped", "ShaderNodeTree")
+    group.interface.new_socket("Color", in_out="OUTPUT", socket_type="NodeSocketColor")
+    out = group.nodes.new("NodeGroupOutput")
+    group.links.new(group.nodes.new("ShaderNodeTexMagic").outputs["Color"], out.inputs[0])
+
+    def wrapped(nodes, links):
+        node = nodes.new("ShaderNodeGroup")
+        node.node_tree = group
+        return node.outputs[0]
+
+    plane_with(textured_material("wrapped magic", wrapped))
     result = export_scene(sb.depsgraph())
     assert result.scene.materials.textures == ()
-    assert any("Magic Texture not modelled" in w for w in result.warnings), result.warnings
+    assert any("Magic Texture not modelled: the inputs it drives use their own values" in w
+               for w in result.warnings), result.warnings  # fmt: skip
 
 
 def test_untextured_scenes_export_no_attributes(ember_engine):

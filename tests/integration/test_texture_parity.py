@@ -273,7 +273,25 @@ def utilities(tmp_path):
     return textured_material("utilities", build)
 
 
+def baked_wave(tmp_path):
+    """A Wave texture (not translated: baked by Cycles to the sphere's corners), smooth at the
+    scale of the mesh so the corners carry it."""
+
+    def build(nodes, links):
+        wave = nodes.new("ShaderNodeTexWave")
+        wave.inputs["Scale"].default_value = 0.8
+        wave.inputs["Distortion"].default_value = 0.0
+        ramp = nodes.new("ShaderNodeValToRGB")
+        ramp.color_ramp.elements[0].color = (0.1, 0.2, 0.6, 1.0)
+        ramp.color_ramp.elements[1].color = (0.9, 0.7, 0.2, 1.0)
+        links.new(wave.outputs["Fac"], ramp.inputs["Fac"])
+        return ramp.outputs["Color"]
+
+    return textured_material("baked wave", build)
+
+
 CASES = {
+    "baked-wave": baked_wave,
     "gradient-hsv-contrast-vector-math": utilities,
     "noise-through-mapping": procedural_through_mapping(
         "ShaderNodeTexNoise", "Color", Scale=2.5, Detail=3.0, Roughness=0.6, Distortion=0.4
@@ -300,6 +318,10 @@ def run(scene, name: str, budget: Budget, tmp_path):
         paint_corners(objs["object"])
     result = export_scene(sb.depsgraph())
     assert result.scene.materials.textures, "the material was not exported as textured"
+    expected = [w for w in result.warnings if "baked by Cycles" in w]
+    if name == "baked-wave":  # the one case that bakes, and says so
+        assert len(expected) == 1, result.warnings
+        result.warnings.remove(expected[0])
     limits = dict.fromkeys(BOUNCE_LIMITS, MAX_BOUNCES)
     film = render(result.scene, RenderSettings(samples=budget.ember_samples, seed=1, **limits))
     cycles = render_cycles(scene, budget, tmp_path)
