@@ -50,6 +50,8 @@ class FilmLayout:
         beyond the sampler's 2^20 (sampler.py), or within float32 rounding of it.
     depth: the Depth pass (float64 sum, uint32 count of hits). normal: the Normal pass
         (float64). cost: rays per sample, which adaptive sampling reads (float64).
+    denoising: the denoiser's guides, Denoising Albedo and Denoising Normal (denoising.py;
+        2 x 3 float64). Off unless asked for: tracing them costs a little on every bounce.
     moments: the second moment (sum of squares, 3 float64) of every pixel ("all": the Noise
         pass, adaptive sampling, `variance`), of only the rows the progressive noise estimate
         reads ("estimate": every noise_row_step-th row with its neighbours, so
@@ -62,6 +64,7 @@ class FilmLayout:
     normal: bool = True
     cost: bool = True
     moments: Moments = "all"
+    denoising: bool = False
 
     def __post_init__(self) -> None:
         if self.moments not in ("all", "estimate", "none"):
@@ -77,13 +80,15 @@ class FilmLayout:
     def bytes_per_pixel(self, height: int, width: int) -> float:
         """Bytes a pixel of a height x width film takes."""
         size = 24 + 4 + 4 * self.alpha + 12 * self.depth + 24 * self.normal + 8 * self.cost
+        size += 48 * self.denoising
         step = self.moment_row_step(height, width)
         if step and height > 0:
             size += 24 * moment_rows(height, step).size / height
         return float(size)
 
 
-# Everything: what the kernel's own callers (tests, benchmarks, render()) get by default.
+# Every pass but the denoising features: what the kernel's own callers (tests, benchmarks,
+# render()) get by default.
 FULL_LAYOUT = FilmLayout()
 
 
@@ -107,6 +112,8 @@ class Film:
         # a transparent film removes the world from those only, engine/result.py). Allocated by
         # the first batch of a scene with holdouts.
         self.holdout_sum: np.ndarray | None = None
+        self.albedo_sum = np.zeros((n, 3)) if lay.denoising else None
+        self.feature_normal_sum = np.zeros((n, 3)) if lay.denoising else None
         # Second moment: of every pixel, or of the rows `moment_rows` lists (slot r of
         # `_moment_slot` is row r's place among them, -1 for rows not kept), or none.
         self.moment_row_step = lay.moment_row_step(self.height, self.width)
@@ -138,7 +145,7 @@ class Film:
     def accumulators(self) -> dict[str, np.ndarray]:
         """The accumulators this film keeps, by name (sum, count, sum_sq, alpha_sum, ...)."""
         names = ("sum", "count", "sum_sq", "alpha_sum", "depth_sum", "depth_count")
-        names += ("normal_sum", "cost_sum", "holdout_sum")
+        names += ("normal_sum", "cost_sum", "holdout_sum", "albedo_sum", "feature_normal_sum")
         return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
     def window(self, lo: int, hi: int) -> dict[str, np.ndarray]:
@@ -182,10 +189,13 @@ class Film:
         normal: np.ndarray,
         cost: np.ndarray | None = None,
         holdout: np.ndarray | None = None,
+        albedo: np.ndarray | None = None,
+        feature_normal: np.ndarray | None = None,
     ) -> None:
         """Add one sample per entry: pixel (N,) int, radiance (N, 3), alpha (N,),
         depth (N,) (inf where the camera ray missed), normal (N, 3), optionally the rays each
-        cast and the alpha holdouts took (N,). What the layout does not keep is ignored."""
+        cast and the alpha holdouts took (N,), and the denoising features albedo and
+        feature_normal (N, 3). What the layout does not keep is ignored."""
         if pixel.size == 0:
             return
         where, local, n = _footprint(pixel)
@@ -211,6 +221,9 @@ class Film:
             if self.holdout_sum is None:
                 self.holdout_sum = np.zeros(self.height * self.width)
             increments.append((self.holdout_sum, where, np.bincount(local, holdout, n)))
+        if self.albedo_sum is not None and albedo is not None:
+            increments.append((self.albedo_sum, where, per_channel(albedo)))
+            increments.append((self.feature_normal_sum, where, per_channel(feature_normal)))
         if self.has_all_moments:
             increments.append((self.sum_sq, where, per_channel(radiance * radiance)))
         elif self.sum_sq is not None:
@@ -284,6 +297,18 @@ class Film:
         """(H, W, 3) mean world-space shading normal at the camera hit (0 where rays missed),
         of image rows `rows`."""
         total = self._rows(self._require(self.normal_sum, "normals"), rows)
+        return total / np.maximum(self._rows(self.count, rows), 1)[..., None]
+
+    def denoising_albedo(self, rows: slice = slice(None)) -> np.ndarray:
+        """(H, W, 3) mean albedo at each path's first non-specular hit (denoising.py), of
+        image rows `rows`."""
+        total = self._rows(self._require(self.albedo_sum, "denoising features"), rows)
+        return total / np.maximum(self._rows(self.count, rows), 1)[..., None]
+
+    def denoising_normal(self, rows: slice = slice(None)) -> np.ndarray:
+        """(H, W, 3) mean camera-space shading normal at each path's first non-specular hit
+        (denoising.py; not renormalised, 0 where paths escaped), of image rows `rows`."""
+        total = self._rows(self._require(self.feature_normal_sum, "denoising features"), rows)
         return total / np.maximum(self._rows(self.count, rows), 1)[..., None]
 
     def standard_error(self) -> np.ndarray:

@@ -24,6 +24,7 @@ from . import bsdf as bsdf_layer
 from . import sampler as samples
 from . import surface
 from .camera import camera_depth
+from .denoising import Features
 from .geometry import SHADOW_SHORTEN, spawn
 from .lights import DISTANT
 from .mis import mis_weight
@@ -53,16 +54,24 @@ class BatchResult:
     rays: dict
     rejected: int
     holdout: np.ndarray | None = None  # (N,) alpha taken by holdouts (None: the scene has none)
+    albedo: np.ndarray | None = None  # (N, 3) Denoising Albedo, when asked for (denoising.py)
+    feature_normal: np.ndarray | None = None  # (N, 3) Denoising Normal, camera space
 
 
 class Outputs:
     """Per-work-item results of a batch, written as paths pass vertices or finish.
 
     cost (rays each item cast) is kept only when asked for (adaptive sampling weighs pixels by
-    it); the ray counts per kind always."""
+    it), and so are the denoising features; the ray counts per kind always."""
 
-    def __init__(self, n: int, track_cost: bool, clamp: tuple[float, float] = (0.0, 0.0),
-                 holdout: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        n: int,
+        track_cost: bool,
+        clamp: tuple[float, float] = (0.0, 0.0),
+        holdout: bool = False,
+        features: Features | None = None,
+    ) -> None:
         self.radiance = np.zeros((3, n))
         # Cycles' Clamp Direct / Indirect (film_clamp_light): a contribution whose R + G + B
         # exceeds 3 x the limit is scaled down to it; direct = found at the camera's vertex
@@ -76,6 +85,7 @@ class Outputs:
         self.depth = np.full(n, np.inf)
         self.normal = np.zeros((3, n), F32)
         self.cost = np.zeros(n) if track_cost else None
+        self.features = features
         self.rays = {"camera": 0, "bounce": 0, "shadow": 0, "light_geometry": 0}
 
     def add(self, item: np.ndarray, contribution: np.ndarray, bounce: np.ndarray) -> None:
@@ -99,13 +109,20 @@ def bounce_of(state, lanes) -> np.ndarray:
 
 
 def trace_batch(
-    ps: PreparedScene, pixel: np.ndarray, sample: np.ndarray, track_cost: bool = False
+    ps: PreparedScene,
+    pixel: np.ndarray,
+    sample: np.ndarray,
+    track_cost: bool = False,
+    features: bool = False,
 ) -> BatchResult:
-    """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data."""
+    """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data
+    (with `features`, the denoising albedo and normal too)."""
     n = pixel.shape[0]
     st = ps.settings
     clamp = (st.clamp_direct / ps.radiance_scale, st.clamp_indirect / ps.radiance_scale)
-    out = Outputs(n, track_cost, clamp, ps.has_holdout)
+    camera_from_world = np.linalg.inv(ps.scene.camera.world_from_camera[:3, :3])
+    features_state = Features(n, camera_from_world) if features else None
+    out = Outputs(n, track_cost, clamp, ps.has_holdout, features_state)
     lanes = min(n, LANES)
     seeds = ps.sampler.pixel_seeds(ps.scene.camera.frame_pixel(pixel))
     rev = ps.sampler.reversed_samples(sample)
@@ -125,9 +142,10 @@ def trace_batch(
     rejected = int(n - np.count_nonzero(finite))
     if rejected:
         radiance[:, ~finite] = 0.0
+    f = out.features
     return BatchResult(
-        pixel, sample, radiance.T, out.alpha, out.depth, out.normal.T, out.cost, out.rays, rejected,
-        out.holdout,
+        pixel, sample, radiance.T, out.alpha, out.depth, out.normal.T, out.cost, out.rays,
+        rejected, out.holdout, f.albedo.T if f else None, f.normal.T if f else None,
     )  # fmt: skip
 
 
@@ -162,6 +180,8 @@ def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
     surface.add_holdouts(ps, si, out)
     si, pass_only = russian_roulette(ps, si)
     shading = surface.shading_of(ps, si)
+    if out.features is not None:
+        out.features.record(ps.kinds_present, si, shading)
     if ps.do_nee:
         next_event(ps, si, out, shading, pass_only)
     return sample_bsdf(ps, paths, si, shading, pass_only)
