@@ -336,7 +336,7 @@ def test_unsupported_nodes_give_one_warning_per_problem(scene):
     for i in range(3):
         cube(f"toon{i}", material=toon).location = (2 * i, 0, 0)
     tex = sb.diffuse_material("Textured", (0.5, 0.5, 0.5))
-    noise = tex.node_tree.nodes.new("ShaderNodeTexNoise")
+    noise = tex.node_tree.nodes.new("ShaderNodeTexMagic")  # not modelled: baked by Cycles
     diffuse = tex.node_tree.nodes["Diffuse BSDF"]
     tex.node_tree.links.new(noise.outputs["Color"], diffuse.inputs["Color"])
     cube("textured", material=tex).location = (0, 3, 0)
@@ -355,12 +355,13 @@ def test_unsupported_nodes_give_one_warning_per_problem(scene):
     res = export()
     toon_lines = [w for w in res.warnings if w.startswith("Material 'Toon'")]
     assert toon_lines == ["Material 'Toon': Toon BSDF approximated as diffuse (3 objects)"]
-    assert any("Textured" in w and "Noise Texture" in w for w in res.warnings)
+    assert any("Textured" in w and "Magic Texture" in w and "baked" in w for w in res.warnings)
     assert any(w.startswith("Material 'Hot': albedo") and "clamped" in w for w in res.warnings)
     assert len(res.warnings) == len(set(res.warnings)) == 3
     m = res.scene.materials
     assert np.allclose(m.albedo[m.names.index("Hot")], 1.0)
-    assert np.allclose(m.albedo[m.names.index("Textured")], 0.5)  # the socket's own value
+    textured = m.names.index("Textured")  # its colour baked to the cube's corners
+    assert (m.closures.texture[m.closures.material == textured] >= 0).all()
     assert np.allclose(m.albedo[m.names.index("Toon")], 0.8)  # Toon BSDF's colour
 
 
