@@ -310,22 +310,23 @@ VEACH_LIGHTS = ((-3.75, 0.0333, 901.803), (-1.25, 0.1, 100.0), (1.25, 0.3, 11.11
                 (3.75, 0.9, 1.23457))  # fmt: skip
 VEACH_ROUGHNESS = (0.02, 0.05, 0.1, 0.3)  # farthest plate to nearest
 VEACH_EYE, VEACH_TARGET, VEACH_FOV = (0.0, 2.0, 15.0), (0.0, -2.0, 2.5), 28.0
+# Plate centres, chosen so the four plates fill the view one above the other.
+VEACH_CENTRES = ((0.0, -0.85, 0.8), (0.0, -1.86, 2.4), (0.0, -2.61, 4.0), (0.0, -3.07, 5.6))
 
 
 def veach_plate_corners() -> list[np.ndarray]:
     """(4, 3) corners of each plate (counter-clockwise seen from the camera), farthest first:
-    9 m wide, 1.5 m deep, the normal halfway between the directions to the camera and to the
+    9 m wide, 1.4 m deep, the normal halfway between the directions to the camera and to the
     lights' centre, so the plate mirrors the lights into the view."""
     eye, lights = np.array(VEACH_EYE), np.array([0.0, 0.0, 0.0])
     out = []
-    for i in range(4):
-        centre = np.array([0.0, -1.0 - 0.9 * i, 0.8 + 1.9 * i])
+    for centre in map(np.array, VEACH_CENTRES):
         to_eye = (eye - centre) / np.linalg.norm(eye - centre)
         to_light = (lights - centre) / np.linalg.norm(lights - centre)
         n = (to_eye + to_light) / np.linalg.norm(to_eye + to_light)
         x = np.array([1.0, 0.0, 0.0])
         t = np.cross(n, x)
-        half_w, half_d = 4.5, 0.75
+        half_w, half_d = 4.5, 0.7
         quad = [centre - half_w * x - half_d * t, centre + half_w * x - half_d * t,
                 centre + half_w * x + half_d * t, centre - half_w * x + half_d * t]  # fmt: skip
         if np.dot(np.cross(quad[1] - quad[0], quad[2] - quad[0]), n) < 0:
@@ -334,9 +335,11 @@ def veach_plate_corners() -> list[np.ndarray]:
     return out
 
 
-def veach_plates(resolution=(96, 64), multiscatter: bool = False) -> Scene:
+def veach_plates(resolution=(96, 64), multiscatter: bool = False,
+                 roughness=VEACH_ROUGHNESS, lights=VEACH_LIGHTS) -> Scene:  # fmt: skip
     """Veach's four plates under four sphere lights (Glossy BSDF plates, colour 0.7, GGX
-    roughness 0.02 to 0.3; a black world)."""
+    roughness 0.02 to 0.3, or `roughness`; `lights`: (x, radius, radiance) of each; a black
+    world)."""
     from .scene import MATERIAL_CLOSURES, Closures, PointLights
     from .shaders import glossy
 
@@ -345,13 +348,13 @@ def veach_plates(resolution=(96, 64), multiscatter: bool = False) -> Scene:
     for i, quad in enumerate(veach_plate_corners()):
         b.quad(*quad, material=i)
     rows = [{**glossy((0.7,) * 3, r, multiscatter=multiscatter)[0], "material": i}
-            for i, r in enumerate(VEACH_ROUGHNESS)]  # fmt: skip
+            for i, r in enumerate(roughness)]  # fmt: skip
     materials = Materials(
         kind=np.full(4, MATERIAL_CLOSURES), albedo=np.zeros((4, 3)), emission=np.zeros((4, 3)),
-        names=tuple(f"plate {r}" for r in VEACH_ROUGHNESS), closures=Closures.from_rows(rows),
+        names=tuple(f"plate {r}" for r in roughness), closures=Closures.from_rows(rows),
     )  # fmt: skip
-    x, r, radiance = (np.array(c) for c in zip(*VEACH_LIGHTS, strict=True))
-    lights = PointLights(
+    x, r, radiance = (np.array(c) for c in zip(*lights, strict=True))
+    spheres = PointLights(
         position=np.stack([x, np.zeros(4), np.zeros(4)], axis=1),
         intensity=np.repeat((radiance * np.pi * r * r)[:, None], 3, axis=1),
         radius=r, soft_falloff=np.zeros(4, bool), camera_visible=np.ones(4, bool),
@@ -359,4 +362,33 @@ def veach_plates(resolution=(96, 64), multiscatter: bool = False) -> Scene:
     half = np.tan(np.radians(VEACH_FOV) / 2)
     camera = Camera(look_at(VEACH_EYE, VEACH_TARGET, (0, 1, 0)), width, height,
                     screen_window=fitted_window(width, height, half))  # fmt: skip
-    return Scene(camera=camera, mesh=b.mesh(), materials=materials, point_lights=lights)
+    return Scene(camera=camera, mesh=b.mesh(), materials=materials, point_lights=spheres)
+
+
+def glossy_sphere(rows: list[dict], resolution=32) -> Scene:
+    """A sphere (smooth normals) of the given closure rows on a grey floor, lit by a 1 m
+    square light and a dim sky: every lobe sees a light, a surface and the world."""
+    from .scene import MATERIAL_CLOSURES, AreaLights, Closures
+
+    width, height = _resolution(resolution)
+    v, t = icosphere(4)
+    b = MeshBuilder()
+    b.quad([-4, -4, 0], [4, -4, 0], [4, 4, 0], [-4, 4, 0], 1)
+    b.add(v * 0.7 + np.array([0.0, 0.0, 0.7]), t, 0)
+    mesh = b.mesh()
+    normals = np.zeros((mesh.triangles.shape[0], 3, 3), np.float32)
+    normals[:2] = (0, 0, 1)
+    normals[2:] = v[t]
+    mesh = Mesh(mesh.vertices, mesh.triangles, mesh.material_ids, normals)
+    materials = Materials(
+        kind=np.array([MATERIAL_CLOSURES, 0]), albedo=np.array([(0, 0, 0), (0.5, 0.5, 0.5)]),
+        emission=np.zeros((2, 3)), names=("sphere", "floor"),
+        closures=Closures.from_rows([{**r, "material": 0} for r in rows]),
+    )  # fmt: skip
+    light = np.array([[[0.5, -1.5, 2.5], [1.5, -1.5, 2.5], [1.5, -0.5, 2.5]],
+                      [[0.5, -1.5, 2.5], [1.5, -0.5, 2.5], [0.5, -0.5, 2.5]]])  # fmt: skip
+    lights = AreaLights(light[:, ::-1].copy(), np.full((2, 3), 20.0))  # facing down
+    window = fitted_window(width, height, 0.4)
+    camera = Camera(look_at([0, -3.2, 1.4], [0, 0, 0.7]), width, height, screen_window=window)
+    return Scene(camera=camera, mesh=mesh, materials=materials, area_lights=lights,
+                 world_radiance=(0.1, 0.12, 0.15))  # fmt: skip

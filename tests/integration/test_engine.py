@@ -227,16 +227,16 @@ def test_internal_error_is_reported_not_swallowed(ember_engine, monkeypatch) -> 
 
 def test_unsupported_node_warns_once_over_view_layers(ember_engine, capfd) -> None:
     scene = cornell_box.build(resolution=8, samples=1)
-    glass = bpy.data.materials["white"].node_tree
-    node = glass.nodes.new("ShaderNodeBsdfGlass")
-    glass.links.new(node.outputs[0], glass.nodes["Material Output"].inputs["Surface"])
+    tree = bpy.data.materials["white"].node_tree
+    node = tree.nodes.new("ShaderNodeBsdfToon")  # a node Ember approximates
+    tree.links.new(node.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
     scene.view_layers.new("Second")
     capfd.readouterr()
     bpy.ops.render.render()
     printed = capfd.readouterr().out.splitlines()
     warnings = [line for line in printed if line.startswith("Warning: Ember:")]
     assert len(warnings) == 1, printed
-    assert "glass" in warnings[0].lower() or "Glass" in warnings[0], warnings
+    assert "Toon BSDF" in warnings[0] and "white" in warnings[0], warnings
 
 
 WARNING_ORDER_SCRIPT = textwrap.dedent(
@@ -246,8 +246,8 @@ WARNING_ORDER_SCRIPT = textwrap.dedent(
     ember.register()
     scene = cornell_box.build(resolution=8, samples=1)
     tree = bpy.data.materials["white"].node_tree
-    glass = tree.nodes.new("ShaderNodeBsdfGlass")
-    tree.links.new(glass.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
+    toon = tree.nodes.new("ShaderNodeBsdfToon")
+    tree.links.new(toon.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
     scene.render.filepath = {path!r}
     bpy.ops.render.render(write_still=True)
     """
@@ -266,7 +266,7 @@ def test_warnings_are_printed_before_blenders_saved_line(tmp_path) -> None:
     lines = out.stdout.splitlines()
     warned = [i for i, line in enumerate(lines) if line.startswith("Warning: Ember:")]
     saved = [i for i, line in enumerate(lines) if "Saved:" in line]
-    assert len(warned) == 1 and "Glass BSDF" in lines[warned[0]], lines
+    assert len(warned) == 1 and "Toon BSDF" in lines[warned[0]], lines
     assert len(saved) == 1 and warned[0] < saved[0], lines
 
 
