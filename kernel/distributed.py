@@ -15,8 +15,9 @@ Transport. Nothing is pickled by an Ember class or function name: inside Blender
 `bl_ext.<repo>.ember.kernel`, which no worker can import. Tasks call `dask_entry.run`, sent by
 value (stdlib only; `detached_entry` says how). Its arguments are plain data: the kernel's own
 sources, sent once per connection and imported on each worker under a private name keyed by
-their hash (so every worker runs the client's kernel, whatever is installed on it); the scene
-as scene_to_wire's arrays, sent once per render and prepared once per worker (cached by their
+their hash (so every worker runs the client's kernel, whatever is installed on it), with its
+data files (the GGX tables); the scene as scene_to_wire's arrays, sent once per render and
+prepared once per worker (cached by their
 content hash); both are held as task results, not scattered (`Cluster.hold` says why); per
 task, small dicts of settings, film layout, camera and ranges. Results are dicts of numpy
 arrays: the film's accumulators of the pixels a task touched. Rejected: `Client.upload_file`
@@ -123,8 +124,10 @@ def connect(address: str, timeout: float = CONNECT_SECONDS) -> Cluster:
 
 
 def kernel_bundle() -> dict:
-    """This kernel's sources as data: {"key": hash of them all, "files": {name: bytes}}."""
-    files = {p.name: p.read_bytes() for p in sorted(KERNEL_DIR.glob("*.py"))}
+    """This kernel's sources and data files (the GGX albedo tables) as data: {"key": hash of
+    them all, "files": {name: bytes}}."""
+    paths = sorted([*KERNEL_DIR.glob("*.py"), *KERNEL_DIR.glob("*.npz")])
+    files = {p.name: p.read_bytes() for p in paths}
     digest = hashlib.sha256()
     for name, source in files.items():
         digest.update(name.encode() + b"\0" + source + b"\0")

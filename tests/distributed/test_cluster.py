@@ -75,6 +75,21 @@ def test_a_still_on_the_cluster_equals_the_one_process_render(cluster, scene) ->
     assert film.stats["cluster_tasks"] == 8  # 4 per worker, each a range of sample indices
 
 
+def test_materials_on_the_cluster_equal_the_one_process_render(cluster) -> None:
+    """Closures (rough glass, and half a holdout over a metal) travel in the wire scene: the
+    cluster's film, holdout alpha included, is the one-process film."""
+    from ember.kernel import shaders
+
+    half = [{**r, "weight": (0.5,) * 3} for r in shaders.holdout() + shaders.glossy((1,) * 3, 0.3)]
+    for rows in (shaders.glass((1, 1, 1), 0.3, 1.5), half):
+        scene = scenes.glossy_sphere(rows, 16)
+        settings = RenderSettings(samples=8, seed=4)
+        film = traced(ClusterRenderer(cluster, scene, settings))
+        reference = render(scene, settings)
+        assert_films_equal(film, reference)
+    assert reference.holdout_sum is not None and reference.holdout_sum.max() > 0
+
+
 def test_adaptive_sampling_across_workers_equals_the_one_process_render(cluster) -> None:
     scene = scenes.cornell_box("large", 20)  # 3 rounds, 16 to 45 samples a pixel
     # Eight diffuse bounces: with Cycles' default of 4 the box is less noisy, done in 2 rounds.
