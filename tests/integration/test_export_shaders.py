@@ -1,4 +1,4 @@
-"""Shader graphs -> closures (issue 10, items 5 and 8): node groups of any depth and reroutes,
+"""Shader graphs -> closures: node groups of any depth and reroutes,
 Mix factors from Fresnel and Layer Weight, Bump and Normal Map, each closure node's
 parameters, and warnings only for what is not modelled (one line per feature naming the
 materials). Expected values follow Cycles' setup (kernel/svm/closure.h) and are written out

@@ -1,4 +1,4 @@
-"""Cycles parity of materials (issue 10, acceptance 3): Ember's image of an exported scene
+"""Cycles parity of materials: Ember's image of an exported scene
 agrees with Cycles' for the Principled BSDF, metals, coat, glass, transparency, mixes and
 Veach's plates.
 

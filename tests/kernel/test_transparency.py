@@ -1,5 +1,4 @@
-"""Transparency, holdouts and bounce limits per type, against closed forms (issue 10, items 4
-and 6).
+"""Transparency, holdouts and bounce limits per type, against closed forms.
 
 - A straight pass through a white Transparent BSDF shows the world exactly, with alpha 0
   where the film is transparent; grey alpha a blends surface and world; stacked passes stop at

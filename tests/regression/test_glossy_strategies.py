@@ -1,4 +1,4 @@
-"""Glossy light transport (issue 10, acceptance 4): BSDF sampling, light sampling (NEE) and MIS
+"""Glossy light transport: BSDF sampling, light sampling (NEE) and MIS
 agree on glossy scenes, and on Veach's four plates MIS is nearly as efficient as the better
 single strategy on every plate.
 

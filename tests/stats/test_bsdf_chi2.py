@@ -1,4 +1,4 @@
-"""Pearson chi^2 tests of the closures' sampling against their own pdfs (issue 10, acceptance 1).
+"""Pearson chi^2 tests of the closures' sampling against their own pdfs.
 
 Every sampling routine behind closures.sample: GGX visible normals (roughness 0.02, 0.3 and 1,
 and anisotropic), rough dielectric reflection plus refraction from either side (total internal

@@ -1,4 +1,4 @@
-"""White furnaces of the closures (issue 10, acceptance 2).
+"""White furnaces of the closures.
 
 - Multiscatter GGX (a white Glossy BSDF) and the Principled BSDF's white base under its
   dielectric specular layer reflect at least 99% (and at most 101%) of a white furnace at every

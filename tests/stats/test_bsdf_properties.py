@@ -1,5 +1,5 @@
 """Properties of the closures' lobes: reciprocity, the sampled density against the visible-
-normal density, finite values at every extreme (issue 10, acceptance 1).
+normal density, finite values at every extreme.
 
 - Reciprocity (Veach 1997, section 5.2): a reflection lobe's f(wo, wi) equals f(wi, wo); a
   refraction's obeys f(wo, wi) = eta^2 f(wi, wo), eta the index of wi's side over wo's (the

@@ -1,5 +1,5 @@
-"""The GGX albedo tables (kernel/ggx_tables.npz) are the integrals they claim to be (issue 10,
-acceptance 2: single-scattering GGX loses what the tables say).
+"""The GGX albedo tables (kernel/ggx_tables.npz) are the integrals they claim to be:
+single-scattering GGX loses what the tables say.
 
 - Entries recomputed by the generator's own quadrature (tools/ggx_tables.py) match the stored
   file: the averages (E_avg) exactly, as `./ember python tools/ggx_tables.py --only ...`
