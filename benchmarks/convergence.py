@@ -182,10 +182,12 @@ def rel_rmse(rel_mse: float) -> float:
 
 @functools.cache
 def code_version() -> str:
-    """Hash of the kernel's sources: a cached reference is reused only for the same kernel.
-    Taken once per process, when the kernel was imported: the files may change under a run."""
+    """Hash of the kernel's sources and data (the GGX tables): a cached reference is reused
+    only for the same kernel. Taken once per process, when the kernel was imported: the files
+    may change under a run."""
     h = hashlib.sha256()
-    for path in sorted((REPO / "kernel").glob("*.py")):
+    kernel = REPO / "kernel"
+    for path in sorted([*kernel.glob("*.py"), *kernel.glob("*.npz")]):
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:12]

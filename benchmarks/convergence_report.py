@@ -644,7 +644,9 @@ def intro(res: Results) -> list[str]:
     ]
 
 
-def report(res: Results) -> str:
+def report(res: Results, veach: str = "") -> str:
+    """The README; `veach`: benchmarks/veach.py's section (veach.md), placed before the
+    limitations when there is one."""
     lines = intro(res)
     lines += section_summary(res)
     lines += section_seed_finding(res)
@@ -654,6 +656,8 @@ def report(res: Results) -> str:
     lines += section_adaptive(res)
     lines += section_time_limit(res)
     lines += section_cycles(res)
+    if veach:
+        lines += [*veach.rstrip().splitlines(), ""]
     lines += LIMITATIONS
     return "\n".join(lines).rstrip() + "\n"
 
@@ -794,4 +798,5 @@ def write(res: Results, out: Path) -> None:
         plot_adaptive(res, scene, out / f"adaptive_{scene}.png")
     if res.cycles:
         plot_cycles(res, out / "cycles_vs_ember.png")
-    (out / "README.md").write_text(report(res))
+    veach = out / "veach.md"
+    (out / "README.md").write_text(report(res, veach.read_text() if veach.exists() else ""))

@@ -1,7 +1,8 @@
 """Veach's four plates: BSDF sampling, light sampling (NEE) and MIS side by side at equal time,
-plate by plate (issue 10, acceptance 4; Veach 1997, section 9.3.4, figure 9.2).
+plate by plate (Veach 1997, section 9.3.4, figure 9.2).
 
-    ./ember python benchmarks/veach.py [--resolution 192x128] [--out docs/convergence]
+    ./ember python benchmarks/veach.py [--resolution 192x128] [--reference-spp 16384]
+        [--spp 4,16,64,256] [--out docs/convergence]
     ./ember python benchmarks/veach.py --quick --out out/veach   # a smoke run
 
 Each strategy renders a ladder of sample counts; every render's CPU time and relative MSE
@@ -9,7 +10,7 @@ against a high-sample MIS reference (cached in .cache/ember-bench/) are measured
 (the pixels whose camera ray meets it). relMSE x time is constant for an unbiased estimator
 past a few samples, so (relMSE x time) at the largest render of the ladder gives each
 strategy's error at any equal time budget; the ratio MIS / best single strategy is the figure
-the acceptance asks for (<= 1.5 on every plate). Writes veach.json, veach.png (the images at
+to watch (Ember's target: at most 1.5 on every plate). Writes veach.json, veach.png (the images at
 equal time) and a Markdown section, veach.md, which docs/convergence/README.md includes.
 """
 
@@ -17,12 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ember.benchmarks.convergence import code_version, seed_for, timed_render
 from ember.kernel import RenderSettings, render, scenes
 from ember.kernel.film import FULL_LAYOUT
 from ember.kernel.prepare import PreparedScene
@@ -30,6 +32,7 @@ from ember.kernel.prepare import PreparedScene
 REPO = Path(__file__).resolve().parent.parent
 CACHE = REPO / ".cache" / "ember-bench"
 STRATEGIES = ("bsdf", "nee", "mis")
+MIN_SPP = 16  # below, a render's time is mostly overhead
 REL_EPS = 1e-2  # as convergence.py: relMSE = mean(((x - r)^2 - var_r) / (r^2 + eps))
 
 
@@ -64,7 +67,8 @@ def rel_mse_per_plate(image, ref_mean, ref_var, masks) -> list[float]:
 
 
 def reference(scene, cfg: Config, log=print):
-    key = f"veach_{cfg.resolution[0]}x{cfg.resolution[1]}_{cfg.reference_spp}spp"
+    res = f"{cfg.resolution[0]}x{cfg.resolution[1]}"
+    key = f"veach_{res}_{cfg.reference_spp}spp_{code_version()}"
     path = CACHE / f"{key}.npz"
     if path.exists():
         with np.load(path) as z:
@@ -83,11 +87,9 @@ def ladder(scene, cfg: Config, ref, masks, log=print) -> dict:
     for strategy in STRATEGIES:
         rows = []
         for spp in cfg.spp:
-            st = RenderSettings(samples=spp, strategy=strategy, seed=spp * 7 + len(strategy),
-                                threads=cfg.threads)  # fmt: skip
-            cpu0 = time.process_time()
-            film = render(scene, st)
-            cpu = time.process_time() - cpu0
+            seed = seed_for("veach", strategy, spp)
+            st = RenderSettings(samples=spp, strategy=strategy, seed=seed, threads=cfg.threads)
+            film, cpu = timed_render(scene, st)  # the fastest of 3 runs when under 2 s
             mse = rel_mse_per_plate(film.mean(), *ref, masks)
             rows.append({"spp": spp, "cpu_seconds": cpu, "rays": int(film.stats["rays_total"]),
                          "rel_mse": mse})  # fmt: skip
@@ -98,11 +100,21 @@ def ladder(scene, cfg: Config, ref, masks, log=print) -> dict:
 
 
 def efficiency(rows: dict) -> dict:
-    """Per strategy and plate, relMSE x CPU seconds of its largest render (constant for an
-    unbiased estimator), and per plate MIS over the best single strategy."""
-    work = {s: [m * r[-1]["cpu_seconds"] for m in r[-1]["rel_mse"]] for s, r in rows.items()}
-    ratio = [work["mis"][k] / min(work["bsdf"][k], work["nee"][k]) for k in range(4)]
-    return {"rel_mse_x_seconds": work, "mis_over_best": ratio}
+    """Per strategy and plate, relMSE x CPU seconds (and x rays): constant for an unbiased
+    estimator, so the median over the ladder's renders of MIN_SPP samples or more (robust to
+    one render's firefly or a lucky miss, which heavy-tailed strategies have at any count), and
+    per plate MIS over the best single strategy."""
+    out = {}
+    for cost, name in (("cpu_seconds", "seconds"), ("rays", "rays")):
+        work = {
+            s: [float(np.median([r["rel_mse"][k] * r[cost] for r in rs if r["spp"] >= MIN_SPP]))
+                for k in range(4)]
+            for s, rs in rows.items()
+        }  # fmt: skip
+        ratio = [work["mis"][k] / min(work["bsdf"][k], work["nee"][k]) for k in range(4)]
+        out[f"rel_mse_x_{name}"] = work
+        out["mis_over_best" + ("" if name == "seconds" else "_rays")] = ratio
+    return out
 
 
 def equal_time_images(scene, rows: dict, cfg: Config) -> dict:
@@ -113,17 +125,22 @@ def equal_time_images(scene, rows: dict, cfg: Config) -> dict:
     images = {}
     for s in STRATEGIES:
         spp = max(1, round(budget / per_spp[s]))
-        film = render(scene, RenderSettings(samples=spp, strategy=s, seed=31, threads=cfg.threads))
+        seed = seed_for("veach image", s, spp)
+        st = RenderSettings(samples=spp, strategy=s, seed=seed, threads=cfg.threads)
+        film = render(scene, st)
         images[s] = (film.mean(), spp)
     return images
 
 
 def save_images(images: dict, ref_mean, path: Path) -> None:
-    """BSDF | NEE | MIS | reference, tone-mapped x / (1 + x) and gamma 2.2."""
+    """BSDF | NEE | MIS | reference, tone-mapped x / (1 + x) and gamma 2.2, pixels enlarged
+    to at least 3x3 so that small renders stay legible."""
     from PIL import Image
 
     tiles = [images[s][0] for s in STRATEGIES] + [ref_mean]
     strip = np.concatenate([np.clip(t / (1 + t), 0, 1) ** (1 / 2.2) for t in tiles], axis=1)
+    k = max(1, -(-192 // strip.shape[0]))
+    strip = np.repeat(np.repeat(strip, k, axis=0), k, axis=1)
     Image.fromarray((strip * 255).astype(np.uint8)).save(path)
 
 
@@ -136,10 +153,11 @@ def markdown(result: dict) -> str:
         "",
         f"`{result['command']}`, {result['resolution'][0]}x{result['resolution'][1]}, "
         f"reference {result['reference_spp']} spp MIS; relMSE per plate (the pixels whose "
-        "camera ray meets it), CPU seconds of each strategy's largest render "
-        f"({rows['mis'][-1]['spp']} spp). relMSE x time is the work to reach any error: lower "
-        "is better; the last row is MIS over the better single strategy (the issue asks for "
-        "at most 1.5 on every plate).",
+        "camera ray meets it) x CPU seconds of the render, the median over renders of "
+        f"{', '.join(str(r['spp']) for r in rows['mis'] if r['spp'] >= MIN_SPP)} spp. "
+        "relMSE x time is the work to reach any error: lower is better; the last rows are MIS "
+        "over the better single strategy, at equal CPU time and at equal rays (the target is "
+        "at most 1.5 on every plate). Raw numbers: [veach.json](veach.json).",
         "",
         "| strategy | " + " | ".join(f"plate {n}" for n in names) + " |",
         "| --- | " + " | ".join("---" for _ in names) + " |",
@@ -148,6 +166,17 @@ def markdown(result: dict) -> str:
         cells = [f"{v:.3g}" for v in eff["rel_mse_x_seconds"][s]]
         lines.append(f"| {s.upper()} relMSE x s | " + " | ".join(cells) + " |")
     lines.append("| MIS / best | " + " | ".join(f"{v:.2f}" for v in eff["mis_over_best"]) + " |")
+    lines.append(
+        "| MIS / best, at equal rays | "
+        + " | ".join(f"{v:.2f}" for v in eff["mis_over_best_rays"])
+        + " |"
+    )
+    better = [
+        "BSDF" if b < n else "NEE"
+        for b, n in zip(eff["rel_mse_x_seconds"]["bsdf"], eff["rel_mse_x_seconds"]["nee"],
+                        strict=True)
+    ]  # fmt: skip
+    met = all(v <= 1.5 for v in eff["mis_over_best"])
     spp = {s: result["images_spp"][s] for s in STRATEGIES}
     lines += [
         "",
@@ -157,9 +186,14 @@ def markdown(result: dict) -> str:
         "",
         "![Veach's plates: BSDF, NEE, MIS at equal time, reference](veach.png)",
         "",
-        "NEE wins on the sharp plates under small lights, BSDF sampling on the sharp plates "
-        "under the large lights; MIS follows the better of the two everywhere (Veach's figure "
-        "9.2).",
+        "The better single strategy per plate, far to near: " + ", ".join(better) + ". "
+        "Within a plate, BSDF sampling does best on the large lights' reflections and NEE on "
+        "the small ones' (Veach's figure 9.2); MIS is "
+        + (
+            "within 1.5x of the better one on every plate."
+            if met
+            else "**not** within 1.5x of the better one on every plate."
+        ),
     ]
     return "\n".join(lines) + "\n"
 
@@ -168,6 +202,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--resolution", default="192x128")
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--reference-spp", type=int, default=None)
+    ap.add_argument("--spp", default=None, help="the ladder, e.g. 4,16,64,256")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     cfg = (
@@ -175,8 +211,10 @@ def main() -> None:
         if args.quick
         else Config(resolution=tuple(int(v) for v in args.resolution.split("x")))
     )
-    if args.out is not None:
-        cfg = Config(**{**cfg.__dict__, "out": args.out})
+    changes = {"out": args.out, "reference_spp": args.reference_spp}
+    if args.spp is not None:
+        changes["spp"] = tuple(int(v) for v in args.spp.split(","))
+    cfg = Config(**{**cfg.__dict__, **{k: v for k, v in changes.items() if v is not None}})
     scene = scenes.veach_plates(cfg.resolution)
     masks = plate_masks(scene)
     ref = reference(scene, cfg)
@@ -187,7 +225,7 @@ def main() -> None:
     cfg.out.mkdir(parents=True, exist_ok=True)
     save_images(images, ref[0], cfg.out / "veach.png")
     result = {
-        "command": "./ember python benchmarks/veach.py" + (" --quick" if args.quick else ""),
+        "command": "./ember python benchmarks/veach.py " + " ".join(sys.argv[1:]),
         "resolution": list(cfg.resolution), "reference_spp": cfg.reference_spp,
         "ladder": rows, "efficiency": eff, "images_spp": {s: v[1] for s, v in images.items()},
     }  # fmt: skip
