@@ -58,20 +58,24 @@ def row_bands(height: int) -> list[slice]:
 
 
 def fill_combined(film: Film, ctx: PassContext, out: np.ndarray) -> None:
-    """RGBA = mean radiance, alpha 1. With a transparent film, camera rays that escape carry no
-    colour and alpha 0: the kernel adds the world radiance W to every escaped camera ray with
-    weight 1 (beta = 1, no MIS at the camera vertex), so those samples add exactly
-    W (n - alpha_sum) to a pixel's sum; removing it leaves the premultiplied surface colour.
+    """RGBA = mean radiance, alpha 1 but where holdouts cut the image out. With a transparent
+    film, camera rays that escape carry no colour and alpha 0: the kernel adds the world
+    radiance W to every escaped camera path with its throughput e (1 for a camera ray; a
+    straight pass through a grey transparent surface keeps it 1; no MIS at the camera vertex),
+    so those samples add exactly W (sum of e, `escaped_weight`) to a pixel's sum; removing it
+    leaves the premultiplied surface colour. (A coloured Transparent BSDF seen against the world
+    leaves W (e_rgb - avg e) there: the film's alpha is one number, as Cycles'.)
 
     Refreshed during the render, so it reads the film's accumulators directly instead of
     film.mean(), in bands (measured 3-10x faster at 1080p than whole-image temporaries)."""
     shape = (film.height, film.width)
     count, total = film.count.reshape(shape), film.sum.reshape(*shape, 3)
     alpha_sum = film.alpha_sum.reshape(shape) if ctx.transparent else None
+    holdout = None if film.holdout_sum is None else film.holdout_sum.reshape(shape)
     world = np.asarray(ctx.scene.world_radiance) if ctx.transparent else np.zeros(3)
     for rows in row_bands(film.height):
         inv_n = 1.0 / np.maximum(count[rows], 1)
-        escaped = count[rows] - alpha_sum[rows] if world.any() else None
+        escaped = escaped_weight(count, alpha_sum, holdout, rows) if world.any() else None
         for c in range(3):
             if escaped is None or world[c] == 0:
                 np.multiply(total[rows, :, c], inv_n, out=out[rows, :, c], casting="same_kind")
@@ -81,8 +85,18 @@ def fill_combined(film: Film, ctx: PassContext, out: np.ndarray) -> None:
                 np.multiply(colour, inv_n, out=out[rows, :, c], casting="same_kind")
         if alpha_sum is not None:
             np.multiply(alpha_sum[rows], inv_n, out=out[rows, :, 3], casting="same_kind")
+        elif holdout is not None:  # holdouts cut out any film (Cycles writes their alpha)
+            out[rows, :, 3] = 1.0 - holdout[rows] * inv_n
         else:
             out[rows, :, 3] = 1.0
+
+
+def escaped_weight(count, alpha_sum, holdout, rows) -> np.ndarray:
+    """The summed throughput of camera paths that escaped to the world, for image rows
+    `rows`: 1 - alpha of a sample is its escapes plus its holdouts (kernel/surface.py), and
+    only escapes carried the world's radiance."""
+    escaped = count[rows] - alpha_sum[rows]
+    return escaped if holdout is None else escaped - holdout[rows]
 
 
 def fill_depth(film: Film, ctx: PassContext, out: np.ndarray) -> None:
@@ -116,10 +130,11 @@ def fill_noise(film: Film, ctx: PassContext, out: np.ndarray) -> None:
     total = film.sum.reshape(h, w, 3)
     total_sq = film.sum_sq.reshape(h, w, 3)
     alpha_sum = film.alpha_sum.reshape(h, w) if ctx.transparent else None
+    holdout = None if film.holdout_sum is None else film.holdout_sum.reshape(h, w)
     world = np.asarray(ctx.scene.world_radiance) if ctx.transparent else np.zeros(3)
     for rows in row_bands(h):
         n = count[rows]
-        escaped = n - alpha_sum[rows] if world.any() else None
+        escaped = escaped_weight(count, alpha_sum, holdout, rows) if world.any() else None
         for c in range(3):
             s, q = total[rows, :, c], total_sq[rows, :, c]
             if world[c] != 0:

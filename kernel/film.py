@@ -45,8 +45,9 @@ class FilmLayout:
     count (uint32) every film has: 28 bytes a pixel at the least.
 
     alpha: the fraction of camera rays that hit (a transparent film's alpha; also what
-        removes the world from its colour). float32: alpha is 0 or 1 per sample, so the sum
-        is exact up to 2^24 samples of a pixel, beyond the sampler's 2^20 (sampler.py).
+        removes the world from its colour). float32: alpha is 0 or 1 per sample but behind
+        transparent surfaces and holdouts, so the sum is exact up to 2^24 samples of a pixel,
+        beyond the sampler's 2^20 (sampler.py), or within float32 rounding of it.
     depth: the Depth pass (float64 sum, uint32 count of hits). normal: the Normal pass
         (float64). cost: rays per sample, which adaptive sampling reads (float64).
     denoising: the denoiser's guides, Denoising Albedo and Denoising Normal (denoising.py;
@@ -107,6 +108,10 @@ class Film:
         self.depth_count = np.zeros(n, np.uint32) if lay.depth else None
         self.normal_sum = np.zeros((n, 3)) if lay.normal else None
         self.cost_sum = np.zeros(n) if lay.cost else None  # rays cast, when splat gets costs
+        # Alpha that holdouts take (part of 1 - alpha_sum / count, but not escapes to the world:
+        # a transparent film removes the world from those only, engine/result.py). Allocated by
+        # the first batch of a scene with holdouts.
+        self.holdout_sum: np.ndarray | None = None
         self.albedo_sum = np.zeros((n, 3)) if lay.denoising else None
         self.feature_normal_sum = np.zeros((n, 3)) if lay.denoising else None
         # Second moment: of every pixel, or of the rows `moment_rows` lists (slot r of
@@ -140,7 +145,7 @@ class Film:
     def accumulators(self) -> dict[str, np.ndarray]:
         """The accumulators this film keeps, by name (sum, count, sum_sq, alpha_sum, ...)."""
         names = ("sum", "count", "sum_sq", "alpha_sum", "depth_sum", "depth_count")
-        names += ("normal_sum", "cost_sum", "albedo_sum", "feature_normal_sum")
+        names += ("normal_sum", "cost_sum", "holdout_sum", "albedo_sum", "feature_normal_sum")
         return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
     def window(self, lo: int, hi: int) -> dict[str, np.ndarray]:
@@ -156,8 +161,13 @@ class Film:
     def add(self, parts: dict[str, np.ndarray], lo: int = 0) -> None:
         """Add another film's `window(lo, hi)` (same size and layout), all or nothing. Every
         accumulator is a sum over samples, so films of disjoint samples add up to the film
-        of all of them (float64 sums up to the order of additions)."""
+        of all of them (float64 sums up to the order of additions). The holdout alpha is
+        allocated on a film's first holdout (splat), so either side may lack it."""
+        if "holdout_sum" in parts and self.holdout_sum is None:
+            self.holdout_sum = np.zeros(self.height * self.width)
         mine = self.accumulators()
+        if "holdout_sum" not in parts:
+            mine.pop("holdout_sum", None)
         if parts.keys() != mine.keys():
             raise ValueError(f"films differ in layout: {sorted(parts)} vs {sorted(mine)}")
         increments = []
@@ -178,13 +188,14 @@ class Film:
         depth: np.ndarray,
         normal: np.ndarray,
         cost: np.ndarray | None = None,
+        holdout: np.ndarray | None = None,
         albedo: np.ndarray | None = None,
         feature_normal: np.ndarray | None = None,
     ) -> None:
         """Add one sample per entry: pixel (N,) int, radiance (N, 3), alpha (N,),
-        depth (N,) (inf where the camera ray missed), normal (N, 3), cost (N,), and the
-        denoising features albedo and feature_normal (N, 3). What the layout does not keep is
-        ignored."""
+        depth (N,) (inf where the camera ray missed), normal (N, 3), optionally the rays each
+        cast and the alpha holdouts took (N,), and the denoising features albedo and
+        feature_normal (N, 3). What the layout does not keep is ignored."""
         if pixel.size == 0:
             return
         where, local, n = _footprint(pixel)
@@ -206,6 +217,10 @@ class Film:
             increments.append((self.normal_sum, where, per_channel(normal)))
         if self.cost_sum is not None and cost is not None:
             increments.append((self.cost_sum, where, np.bincount(local, cost, n)))
+        if holdout is not None:
+            if self.holdout_sum is None:
+                self.holdout_sum = np.zeros(self.height * self.width)
+            increments.append((self.holdout_sum, where, np.bincount(local, holdout, n)))
         if self.albedo_sum is not None and albedo is not None:
             increments.append((self.albedo_sum, where, per_channel(albedo)))
             increments.append((self.feature_normal_sum, where, per_channel(feature_normal)))

@@ -235,7 +235,7 @@ class Renderer:
 
     def _splat(self, res) -> None:
         self.film.splat(
-            res.pixel, res.radiance, res.alpha, res.depth, res.normal, res.cost,
+            res.pixel, res.radiance, res.alpha, res.depth, res.normal, res.cost, res.holdout,
             res.albedo, res.feature_normal,
         )  # fmt: skip
         if self.pilot_half is not None:
@@ -248,6 +248,7 @@ class Renderer:
                     res.depth[half],
                     res.normal[half],
                     res.cost[half],
+                    None if res.holdout is None else res.holdout[half],
                 )
 
     def _update_stats(self, res, seconds: float) -> None:

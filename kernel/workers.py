@@ -213,6 +213,10 @@ def scene_to_wire(scene) -> dict:
 def scene_from_wire(wire: dict):
     """The Scene scene_to_wire describes, built (and validated) with this kernel's classes."""
     classes = {f.name: f.type for f in dataclasses.fields(scene_module.Scene)}
+    wire = {**wire, "materials": dict(wire["materials"])}
+    closures = wire["materials"].get("closures")  # asdict made the nested table a dict too
+    if isinstance(closures, dict):
+        wire["materials"]["closures"] = scene_module.Closures(**closures)
     parts = {
         name: getattr(scene_module, classes[name].split(".")[-1])(**wire[name]) for name in _PARTS
     }

@@ -96,6 +96,10 @@ def configure_cycles(scene, samples: int, seed: int, pixel_filter=("BOX", 1.0)) 
     for name in ("diffuse_bounces", "glossy_bounces", "transmission_bounces", "volume_bounces"):
         setattr(c, name, MAX_BOUNCES)
     c.transparent_max_bounces = MAX_BOUNCES
+    # Unbiased light transport: no roughening of glossy lobes after blurry bounces (Filter
+    # Glossy, default 1), caustics kept (their defaults, set in case a file changed them).
+    c.blur_glossy = 0.0
+    c.caustics_reflective = c.caustics_refractive = True
     # The box of width 1 puts each sample uniformly in its pixel, the kernel's default.
     c.pixel_filter_type, c.filter_width = pixel_filter
     r = scene.render

@@ -86,3 +86,47 @@ def test_worker_processes_trace_the_same_features() -> None:
     np.testing.assert_allclose(
         threads.feature_normal_sum, processes.feature_normal_sum, rtol=1e-9, atol=1e-9
     )
+
+
+def with_closure_back_wall(scene, row: dict):
+    """The Cornell box with its back wall a MATERIAL_CLOSURES material of one closure row."""
+    from ember.kernel.scene import MATERIAL_CLOSURES, Closures
+
+    m = scene.materials
+    index = m.kind.size
+    materials = Materials(
+        kind=np.append(m.kind, MATERIAL_CLOSURES),
+        albedo=np.vstack([m.albedo, np.zeros(3)]),
+        emission=np.vstack([m.emission, np.zeros(3)]),
+        names=(*m.names, "closures"),
+        closures=Closures.from_rows([{**row, "material": index}]),
+    )
+    material_ids = scene.mesh.material_ids.copy()
+    material_ids[2:4] = index
+    mesh = Mesh(scene.mesh.vertices, scene.mesh.triangles, material_ids)
+    return replace(scene, mesh=mesh, materials=materials)
+
+
+def test_a_diffuse_closure_writes_its_colour() -> None:
+    from ember.kernel.scene import CLOSURE_DIFFUSE
+
+    colour = (0.6, 0.3, 0.2)
+    scene = with_closure_back_wall(
+        scenes.cornell_box("large", 32), {"kind": CLOSURE_DIFFUSE, "weight": colour}
+    )
+    film = render(scene, SETTINGS, layout=FEATURES)
+    np.testing.assert_allclose(film.denoising_albedo()[10, 16], colour, rtol=1e-9)
+    np.testing.assert_allclose(film.denoising_normal()[10, 16], (0, 0, -1), atol=1e-6)
+
+
+def test_features_pass_through_a_smooth_glossy_closure() -> None:
+    """A Glossy BSDF of roughness 0.05 (alpha 0.0025 <= 0.075: specular-like) behaves as the
+    mirror: the left wall's features, times the closure's albedo (its colour, Fresnel 1)."""
+    from ember.kernel.shaders import glossy
+
+    scene = scenes.cornell_box("large", 32)
+    shiny = with_closure_back_wall(scene, glossy((0.5, 0.5, 0.5), 0.05, multiscatter=False)[0])
+    film = render(shiny, SETTINGS, layout=FEATURES)
+    red = scene.materials.albedo[1]
+    np.testing.assert_allclose(film.denoising_albedo()[11, 8], 0.5 * red, rtol=0.05)
+    np.testing.assert_allclose(film.denoising_normal()[11, 8], (1, 0, 0), atol=0.05)
