@@ -178,6 +178,7 @@ def _render_into(engine, depsgraph, results: ResultTiles, border, t0: float) -> 
         border=border,
         engine=engine,
         leave_out=is_hidden_preview_floor if engine.is_preview else None,
+        bake_inputs=not engine.is_preview,
     )
     if not engine.is_preview:  # thumbnails are Blender's scene, not the user's: no warnings
         for warning in exported.warnings:

@@ -74,6 +74,7 @@ class ViewportExporter:
             view_camera=PLACEHOLDER_CAMERA,
             mesh_cache=self.meshes,
             render_visibility=False,
+            bake_inputs=False,  # a bake takes seconds; the viewport shows the sockets' values
         )
         self.exports += 1
         return self.result

@@ -59,6 +59,7 @@ def export_scene(
     mesh_cache: MeshCache | None = None,
     view_camera: Camera | None = None,
     render_visibility: bool = True,
+    bake_inputs: bool = True,
 ) -> ExportResult:
     """Export an evaluated depsgraph.
 
@@ -74,6 +75,9 @@ def export_scene(
         object; the scene then needs no camera.
     render_visibility: filter a viewport depsgraph to what a render shows (below). The
         Rendered viewport passes False: it shows what the viewport shows, as Cycles' does.
+    bake_inputs: let Cycles bake material inputs behind nodes the kernel does not model
+        (surface_bake.py, a second Blender process, seconds); the viewport and previews pass
+        False and use the sockets' own values instead.
 
     A render depsgraph (RenderEngine.render) already holds only what a render shows. A viewport
     depsgraph (`context.evaluated_depsgraph_get()`, as in scripts and tests) is filtered to the
@@ -88,7 +92,7 @@ def export_scene(
     if camera_object is None and view_camera is None:
         raise NoCameraError(f"Scene '{scene.name}' has no camera: add one, or set Scene > Camera")
     warnings = ExportWarnings()
-    materials = MaterialTable(warnings)
+    materials = MaterialTable(warnings, bake_inputs)
     meshes = MeshCollector(materials, mesh_cache)
     lights = LightCollector(warnings)
     counts = {"objects": set()}

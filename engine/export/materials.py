@@ -51,10 +51,10 @@ def uses_node_tree(idblock) -> bool:
     return bool(idblock.use_nodes)
 
 
-def evaluate_material(material) -> tuple:
+def evaluate_material(material, bake_inputs: bool = True) -> tuple:
     """(kind, albedo (3,), emission (3,), closure rows, notes, emission program or None) for
-    one Blender material."""
-    ev = NodeEvaluator(material)
+    one Blender material (`bake_inputs`: see export_scene)."""
+    ev = NodeEvaluator(material, bake_inputs)
     if not uses_node_tree(material):
         shader = ShaderSum(emission=np.zeros(3))
         kind, albedo = MATERIAL_DIFFUSE, np.clip(_rgb(material.diffuse_color), 0, 1)
@@ -137,8 +137,9 @@ def _is_mirror(r: dict) -> bool:
 class MaterialTable:
     """Rows of the kernel's material table, one per distinct Blender material used."""
 
-    def __init__(self, warnings: ExportWarnings) -> None:
+    def __init__(self, warnings: ExportWarnings, bake_inputs: bool = True) -> None:
         self.warnings = warnings
+        self.bake_inputs = bake_inputs  # may inputs be baked by Cycles (export_scene)
         self.kind: list[int] = []
         self.albedo: list[np.ndarray] = []
         self.emission: list[np.ndarray] = []
@@ -198,7 +199,8 @@ class MaterialTable:
                     DEFAULT_NAME, MATERIAL_DIFFUSE, DEFAULT_GREY, (0, 0, 0), [], []
                 )
             else:
-                self._rows[key] = self._append(material.name, *evaluate_material(material))
+                result = evaluate_material(material, self.bake_inputs)
+                self._rows[key] = self._append(material.name, *result)
         return self._rows[key]
 
     def used_by(self, rows, user: str) -> None:

@@ -192,9 +192,10 @@ def resolve(socket, groups: tuple):
 class NodeEvaluator:
     """Evaluates shader node trees into ShaderSums, collecting what it approximates."""
 
-    def __init__(self, material=None) -> None:
+    def __init__(self, material=None, bake_inputs: bool = True) -> None:
         self.notes: list[str] = []
         self.material = material  # the bpy Material evaluated (bakes need it), or None
+        self.bake_inputs = bake_inputs and material is not None
         self.user = "" if material is None else material.name  # for image warnings
         self.programs: list[dict] = []  # texture programs built (rows carry them as "program")
 
@@ -241,7 +242,7 @@ class NodeEvaluator:
         for an input of the material's own tree; None (and a note) inside a node group, for a
         Normal input, or without a material to bake."""
         direct = link.to_node.as_pointer() == node.as_pointer()
-        if groups or self.material is None or sock.type == "VECTOR" or not direct:
+        if groups or not self.bake_inputs or sock.type == "VECTOR" or not direct:
             self.note(f"{what} not modelled: the inputs it drives use their own values")
             return None
         self.note(f"{what} not modelled: baked by Cycles to the mesh's corners (detail finer "

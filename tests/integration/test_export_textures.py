@@ -97,3 +97,18 @@ def test_a_textured_metal_base_is_noted(ember_engine, tmp_path):
     result = export_scene(sb.depsgraph())
     assert any("metallic or transmissive" in w for w in result.warnings), result.warnings
     assert result.scene.materials.textures == ()
+
+
+def test_the_viewport_and_previews_do_not_bake(ember_engine):
+    """A bake takes a second Blender process: exports that must be quick (bake_inputs=False,
+    the Rendered viewport's and previews') use the socket's own value and say so."""
+    stage(ember_engine)
+
+    def magic(nodes, links):
+        return nodes.new("ShaderNodeTexMagic").outputs["Color"]
+
+    plane_with(textured_material("quick magic", magic))
+    result = export_scene(sb.depsgraph(), bake_inputs=False)
+    assert result.scene.materials.textures == ()
+    assert any("Magic Texture not modelled: the inputs it drives use their own values" in w
+               for w in result.warnings), result.warnings  # fmt: skip

@@ -136,7 +136,14 @@ def check(rel, sigma, blocks, warnings, noisy: bool = False) -> None:
     assert (np.abs(rel) < MEAN_TOLERANCE).all(), rel
 
 
-@pytest.mark.parametrize("name", CASES)
+# Single-scatter GGX metals (the Multiscatter ones, Blender's default, run by default) and the
+# converged budget run with -m slow.
+SLOW_ONLY = tuple(n for n in CASES if n.startswith("metal-") and n.endswith("-ggx"))
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_ONLY else n for n in CASES]
+)
 def test_material_parity(scene, tmp_path, name):
     check(*run(scene, name, FAST, tmp_path), noisy=name in SAMPLE_FACTOR)
 

@@ -333,7 +333,15 @@ def run(scene, name: str, budget: Budget, tmp_path):
     return rel, sigma, blocks, result.warnings
 
 
-@pytest.mark.parametrize("name", CASES)
+# The default run covers every kind of input and node family once; the others (and every case
+# at the converged budget) run with -m slow.
+SLOW_ONLY = ("float-non-color-image", "ramp-math-mix", "vertex-colours", "ramp-on-roughness",
+             "gradient-hsv-contrast-vector-math")  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_ONLY else n for n in CASES]
+)
 def test_texture_parity(scene, tmp_path, name):
     check(*run(scene, name, FAST, tmp_path))
 

@@ -104,6 +104,7 @@ def test_strategies_agree_on_rough_plates() -> None:
     check_plates(films, plate_masks(scene))
 
 
+@pytest.mark.slow  # 13 s; benchmarks/veach.py measures the same on Veach's plates
 def test_mis_is_nearly_as_efficient_as_the_better_strategy() -> None:
     scene = scenes.veach_plates(RESOLUTION)
     masks = plate_masks(scene)

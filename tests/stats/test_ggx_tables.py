@@ -77,13 +77,21 @@ def test_stored_entries_are_the_generators(name: str, index: tuple) -> None:
     assert TABLES[name][index] == pytest.approx(value, abs=tolerance)
 
 
-@pytest.mark.parametrize(("rough", "mu"), [(0.3, 1.0), (0.5, 0.5), (0.7, 0.2), (1.0, 1.0)])
+# One case of each quadrature runs by default (each takes seconds); the rest with -m slow.
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize(("rough", "mu"), [(0.5, 0.5), pytest.param(0.3, 1.0, marks=SLOW),
+                                           pytest.param(0.7, 0.2, marks=SLOW),
+                                           pytest.param(1.0, 1.0, marks=SLOW)])  # fmt: skip
 def test_reflection_albedo_against_a_spherical_quadrature(rough: float, mu: float) -> None:
     e = ggx_tables.integrate_reflection(rough, mu)
     assert e == pytest.approx(spherical_albedo(rough, mu), abs=2e-4)
 
 
-@pytest.mark.parametrize(("rough", "mu", "eta"), [(0.5, 0.7, 1.5), (0.8, 0.4, 1 / 1.33)])
+@pytest.mark.parametrize(
+    ("rough", "mu", "eta"), [(0.8, 0.4, 1 / 1.33), pytest.param(0.5, 0.7, 1.5, marks=SLOW)]
+)
 def test_glass_albedo_against_a_spherical_quadrature(rough, mu, eta) -> None:
     e = ggx_tables.integrate_glass(rough, mu, eta)
     assert e == pytest.approx(spherical_albedo(rough, mu, eta), abs=1e-3)
