@@ -72,6 +72,10 @@ def configure_ember(scene, spp: int, seed: int, threads: int, bounces: int = MAX
     e = scene.ember
     e.samples, e.seed, e.use_animated_seed = spp, seed, False
     e.max_bounces, e.time_limit = bounces, 0.0
+    # Every per-type limit too, as Cycles is configured (their defaults are Cycles' own, 4 for
+    # diffuse: a 64-bounce comparison would otherwise stop Ember's diffuse paths early).
+    e.diffuse_bounces = e.glossy_bounces = e.transmission_bounces = bounces
+    e.transparent_max_bounces = bounces
     e.pixel_filter_type, e.filter_width = "BOX", 1.0
     e.clamp_direct = e.clamp_indirect = 0.0
     e.use_denoising = False
