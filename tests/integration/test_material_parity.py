@@ -113,7 +113,12 @@ def run(scene, name: str, budget: Budget, tmp_path):
     budget = Budget(budget.resolution, budget.cycles_seeds, budget.cycles_samples * factor,
                     budget.ember_samples * factor)  # fmt: skip
     build(scene, name, budget.resolution)
-    result = export_scene(sb.depsgraph())
+    return against_cycles(scene, name, export_scene(sb.depsgraph()), budget, tmp_path)
+
+
+def against_cycles(scene, name: str, result, budget: Budget, tmp_path):
+    """(relative mean difference, its sigma, fraction of blocks within 4 sigma, warnings) of
+    Ember's render of the export `result` against Cycles' renders of `scene`."""
     limits = dict.fromkeys(BOUNCE_LIMITS, MAX_BOUNCES)
     film = render(result.scene, RenderSettings(samples=budget.ember_samples, seed=1, **limits))
     cycles = render_cycles(scene, budget, tmp_path)

@@ -16,12 +16,9 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes_bpy as sb  # noqa: E402
-from test_cycles_parity import MAX_BOUNCES, render_cycles  # noqa: E402
-from test_material_parity import FAST, SLOW, Budget, check, compare  # noqa: E402
+from test_material_parity import FAST, SLOW, Budget, against_cycles, check  # noqa: E402
 
 from ember.engine.export import export_scene  # noqa: E402
-from ember.kernel import RenderSettings, render  # noqa: E402
-from ember.kernel.settings import BOUNCE_LIMITS  # noqa: E402
 
 
 def textured_material(name: str, build, shader: str = "ShaderNodeBsdfPrincipled"):
@@ -322,15 +319,7 @@ def run(scene, name: str, budget: Budget, tmp_path):
     if name == "baked-wave":  # the one case that bakes, and says so
         assert len(expected) == 1, result.warnings
         result.warnings.remove(expected[0])
-    limits = dict.fromkeys(BOUNCE_LIMITS, MAX_BOUNCES)
-    film = render(result.scene, RenderSettings(samples=budget.ember_samples, seed=1, **limits))
-    cycles = render_cycles(scene, budget, tmp_path)
-    rel, sigma, blocks = compare(film.mean(), film.variance(), cycles, budget.cycles_samples)
-    print(
-        f"\n{name}: mean rel {np.round(100 * rel, 2)}% (sigma {np.round(100 * sigma, 2)}%), "
-        f"4x4 blocks within 4 sigma {100 * blocks:.1f}%; warnings {result.warnings}"
-    )
-    return rel, sigma, blocks, result.warnings
+    return against_cycles(scene, name, result, budget, tmp_path)
 
 
 # The default run covers every kind of input and node family once; the others (and every case
