@@ -318,7 +318,7 @@ class MeshCollector:
         ]
         try:
             baked = surface_bake.bake(jobs)
-        except surface_bake.BakeFailed as exc:
+        except (surface_bake.BakeFailed, OSError, RuntimeError) as exc:  # never stops the export
             self.materials.warnings.add(
                 f"Object '{obj.name}': material inputs could not be baked ({exc}): their own "
                 "values are used", obj.name,
