@@ -43,7 +43,9 @@ NODE_SETUPS = (
 
 
 def cycles_scene(resolution: int, spp: int, seed: int = 0):
-    """The Cornell box for an unbiased Cycles render (TESTING.md's fair settings)."""
+    """The Cornell box for an unbiased Cycles render: CPU, no adaptive sampling (its stopping
+    depends on the noise it sees), no clamping (biased), no denoising, a 32-bit linear EXR
+    under the Standard view transform (no tone curve)."""
     scene = cornell_box.build(resolution=resolution, samples=spp)
     scene.render.engine = "CYCLES"
     c = scene.cycles
