@@ -177,18 +177,29 @@ class Parity:
         )
 
 
-def compare(ember_mean, ember_var, cycles: np.ndarray, samples: int) -> Parity:
-    """Ember's film (mean, variance of the mean) against K Cycles images of `samples` spp."""
+def cycles_moments(cycles: np.ndarray, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, variance of the mean) per pixel of K Cycles images of `samples` spp."""
     k = cycles.shape[0]
     c_mean = cycles.mean(axis=0)
     # Cycles' scatter over seeds, plus a bound on its float32 rounding: a pixel is a float32 sum
     # of `samples` values, relative error <= samples * 2^-24 (Higham 2002, sec. 4.2). Noiseless
     # pixels (a uniform sky, a light seen directly) differ from Ember's float64 by that alone.
     rounding = samples * 2.0**-24 * np.abs(c_mean)
-    c_var = cycles.var(axis=0, ddof=1) / k + rounding**2
+    return c_mean, cycles.var(axis=0, ddof=1) / k + rounding**2
+
+
+def image_means(ember_mean, ember_var, c_mean, c_var):
+    """(Ember's image mean (3,), Cycles' (3,), standard error of their ratio (3,))."""
     n_pix = c_mean.shape[0] * c_mean.shape[1]
     img_e, img_c = ember_mean.mean(axis=(0, 1)), c_mean.mean(axis=(0, 1))
     sigma = np.sqrt(ember_var.sum(axis=(0, 1)) + c_var.sum(axis=(0, 1))) / n_pix / img_c
+    return img_e, img_c, sigma
+
+
+def compare(ember_mean, ember_var, cycles: np.ndarray, samples: int) -> Parity:
+    """Ember's film (mean, variance of the mean) against K Cycles images of `samples` spp."""
+    c_mean, c_var = cycles_moments(cycles, samples)
+    img_e, img_c, sigma = image_means(ember_mean, ember_var, c_mean, c_var)
 
     zb = z_scores(
         pool(ember_mean, BLOCK) - pool(c_mean, BLOCK),

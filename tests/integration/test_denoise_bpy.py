@@ -17,8 +17,8 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from render_bpy import exr_channels, load_pixels, read_uncompressed_exr  # noqa: E402
-from test_noise_pass import compositor_with_render_layers  # noqa: E402
+from render_bpy import exr_channels, read_uncompressed_exr  # noqa: E402
+from test_noise_pass import compositor_with_render_layers, render_composited  # noqa: E402
 
 from ember.benchmarks import denoise as bench  # noqa: E402
 from ember.engine import denoise, final  # noqa: E402
@@ -111,12 +111,7 @@ def test_denoising_data_reaches_the_compositor(ember_engine, captured, tmp_path)
     scene.view_layers[0].ember.use_pass_denoising_data = True  # re-declares the passes
     enabled = [s.name for s in layers.outputs if s.enabled]
     assert {"Denoising Albedo", "Denoising Normal"} <= set(enabled)
-    tree.links.new(layers.outputs["Denoising Albedo"], output.inputs["Image"])
-    settings = scene.render.image_settings
-    settings.file_format, settings.color_depth = "OPEN_EXR", "32"
-    scene.render.filepath = str(tmp_path / "composited")
-    bpy.ops.render.render(write_still=True)
-    image = load_pixels(tmp_path / "composited.exr")
+    image = render_composited(scene, tree, layers, output, "Denoising Albedo", tmp_path)
     np.testing.assert_allclose(image[..., :3], captured["film"].denoising_albedo(), rtol=1e-6)
     assert image[..., :3].max() > 0.5
 

@@ -19,7 +19,14 @@ import pytest
 bpy = pytest.importorskip("bpy")
 
 import scenes_bpy as sb  # noqa: E402
-from test_cycles_parity import MAX_BOUNCES, pool, render_cycles, z_scores  # noqa: E402
+from test_cycles_parity import (  # noqa: E402
+    MAX_BOUNCES,
+    cycles_moments,
+    image_means,
+    pool,
+    render_cycles,
+    z_scores,
+)
 
 from ember.engine.export import export_scene  # noqa: E402
 from ember.kernel import RenderSettings, render  # noqa: E402
@@ -96,13 +103,8 @@ def build(scene, name: str, resolution) -> None:
 
 def compare(ember_mean, ember_var, cycles: np.ndarray, samples: int):
     """(relative mean difference (3,), its sigma (3,), fraction of blocks within 4 sigma)."""
-    k = cycles.shape[0]
-    c_mean = cycles.mean(axis=0)
-    rounding = samples * 2.0**-24 * np.abs(c_mean)
-    c_var = cycles.var(axis=0, ddof=1) / k + rounding**2
-    n_pix = c_mean.shape[0] * c_mean.shape[1]
-    img_e, img_c = ember_mean.mean(axis=(0, 1)), c_mean.mean(axis=(0, 1))
-    sigma = np.sqrt(ember_var.sum(axis=(0, 1)) + c_var.sum(axis=(0, 1))) / n_pix / img_c
+    c_mean, c_var = cycles_moments(cycles, samples)
+    img_e, img_c, sigma = image_means(ember_mean, ember_var, c_mean, c_var)
     zb = z_scores(pool(ember_mean, BLOCK) - pool(c_mean, BLOCK),
                   (pool(ember_var, BLOCK) + pool(c_var, BLOCK)) / BLOCK**2)  # fmt: skip
     return img_e / img_c - 1.0, sigma, float((np.abs(zb) <= BLOCK_Z).mean())

@@ -138,6 +138,17 @@ def compositor_with_render_layers(scene):
     return tree, tree.nodes.new("CompositorNodeRLayers"), tree.nodes.new("NodeGroupOutput")
 
 
+def render_composited(scene, tree, layers, output, pass_name: str, tmp_path) -> np.ndarray:
+    """Render with pass `pass_name` of the Render Layers node as the composited image, written
+    to a 32-bit EXR; its pixels, read back."""
+    tree.links.new(layers.outputs[pass_name], output.inputs["Image"])
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_depth = "OPEN_EXR", "32"
+    scene.render.filepath = str(tmp_path / "composited")
+    bpy.ops.render.render(write_still=True)
+    return load_pixels(tmp_path / "composited.exr")
+
+
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # compositing_node_group, until 6.0
 def test_noise_reaches_the_compositor(ember_engine, captured, tmp_path) -> None:
     scene = cornell_box.build(resolution=16, samples=8)
@@ -146,12 +157,7 @@ def test_noise_reaches_the_compositor(ember_engine, captured, tmp_path) -> None:
     assert "Noise" not in [s.name for s in layers.outputs if s.enabled]
     scene.view_layers[0].ember.use_pass_noise = True  # its update re-declares the passes
     assert "Noise" in [s.name for s in layers.outputs if s.enabled]
-    tree.links.new(layers.outputs["Noise"], output.inputs["Image"])
-    settings = scene.render.image_settings
-    settings.file_format, settings.color_depth = "OPEN_EXR", "32"
-    scene.render.filepath = str(tmp_path / "composited")
-    bpy.ops.render.render(write_still=True)
-    image = load_pixels(tmp_path / "composited.exr")
+    image = render_composited(scene, tree, layers, output, "Noise", tmp_path)
     np.testing.assert_allclose(image[..., :3], captured["film"].standard_error(), rtol=2e-7)
     assert image[..., :3].max() > 0
 
