@@ -87,3 +87,15 @@ def spawn(p: np.ndarray, ng: np.ndarray, offset: np.ndarray, w: np.ndarray) -> n
     w's side by `offset` along the unit geometric normal ng."""
     side = np.where(ng[0] * w[0] + ng[1] * w[1] + ng[2] * w[2] >= 0, offset, -offset)
     return p + side * ng
+
+
+def barycentrics_of(v: np.ndarray, e1: np.ndarray, e2: np.ndarray):
+    """(b1, b2) with b1 e1 + b2 e2 the part of (3, N) v in the plane of edges e1, e2 (least
+    squares: Ericson, "Real-Time Collision Detection", 3.4). v = p - p0 gives a point's
+    barycentrics, v = a step along the surface their change; 0 on degenerate triangles."""
+    d00, d01, d11 = (e1 * e1).sum(0), (e1 * e2).sum(0), (e2 * e2).sum(0)
+    d20, d21 = (v * e1).sum(0), (v * e2).sum(0)
+    det = d00 * d11 - d01 * d01
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(det > 0, 1 / np.where(det > 0, det, 1), 0)
+    return (d11 * d20 - d01 * d21) * inv, (d00 * d21 - d01 * d20) * inv

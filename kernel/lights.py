@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .alias import AliasTable
+from .geometry import barycentrics_of
 from .sampler import unit_f32, unit_f64
 from .sampling import (
     INV_2PI,
@@ -152,17 +153,9 @@ class TriangleEmitters:
         lanes = np.flatnonzero(prog >= 0)
         if lanes.size == 0:
             return radiance
-        # Barycentrics of the point in its triangle (Ericson, Real-Time Collision Detection
-        # 3.4): solve p - p0 = b1 e1 + b2 e2 in the least-squares sense of the plane.
-        e1, e2 = select(g[self.E1], lanes), select(g[self.E2], lanes)
         v = select(point, lanes) - select(g[self.P0], lanes)
-        d00, d01, d11 = dot(e1, e1), dot(e1, e2), dot(e2, e2)
-        d20, d21 = dot(v, e1), dot(v, e2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1 / (d00 * d11 - d01 * d01)
-        b1 = np.nan_to_num((d11 * d20 - d01 * d21) * inv).astype(F32)
-        b2 = np.nan_to_num((d00 * d21 - d01 * d20) * inv).astype(F32)
-        colour = textures.colours(prog[lanes], prim[idx[lanes]], b1, b2)
+        b1, b2 = barycentrics_of(v, select(g[self.E1], lanes), select(g[self.E2], lanes))
+        colour = textures.colours(prog[lanes], prim[idx[lanes]], b1.astype(F32), b2.astype(F32))
         radiance = radiance.copy()
         radiance[:, lanes] *= colour
         return radiance

@@ -52,6 +52,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import noise
+from .geometry import barycentrics_of
 from .textures import lookup, srgb_to_linear
 
 F32 = np.float32
@@ -217,8 +218,8 @@ class Evaluator:
         step = BUMP_STEP * np.sqrt(np.maximum((e1 * e1).sum(0), (e2 * e2).sum(0)))
         dpdx, dpdy = t1 * step, t2 * step
         h_c = self.shifted(None).run_value(height)
-        h_x = self.shifted(_barycentric_step(dpdx, e1, e2)).run_value(height)
-        h_y = self.shifted(_barycentric_step(dpdy, e1, e2)).run_value(height)
+        h_x = self.shifted(barycentrics_of(dpdx, e1, e2)).run_value(height)
+        h_y = self.shifted(barycentrics_of(dpdy, e1, e2)).run_value(height)
         rx, ry = np.cross(dpdy, n64, axis=0), np.cross(n64, dpdx, axis=0)
         det = (dpdx * rx).sum(0)
         surfgrad = (h_x - h_c) * rx + (h_y - h_c) * ry
@@ -250,15 +251,6 @@ class Evaluator:
 def _normalized(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     length = np.sqrt((v * v).sum(axis=0))
     return np.where(length > 1e-30, v / np.where(length > 1e-30, length, 1), fallback)
-
-
-def _barycentric_step(delta: np.ndarray, e1: np.ndarray, e2: np.ndarray):
-    """(db1, db2) with db1 e1 + db2 e2 the in-plane part of (3, N) delta (least squares)."""
-    d00, d01, d11 = (e1 * e1).sum(0), (e1 * e2).sum(0), (e2 * e2).sum(0)
-    d20, d21 = (delta * e1).sum(0), (delta * e2).sum(0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = np.nan_to_num(1 / (d00 * d11 - d01 * d01))
-    return (d11 * d20 - d01 * d21) * inv, (d00 * d21 - d01 * d20) * inv
 
 
 def gradient(kind: str, p: np.ndarray) -> np.ndarray:
@@ -408,7 +400,7 @@ def math_op(op: str, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
         if op == "MULTIPLY":
             return a * b
         if op == "DIVIDE":
-            return np.where(b != 0, a / np.where(b != 0, b, 1), 0)
+            return _safe_divide(a, b)
         if op == "MULTIPLY_ADD":
             return a * b + c
         if op == "POWER":
