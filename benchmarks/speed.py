@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 from ember.kernel import Renderer, RenderSettings, scenes
 
@@ -35,7 +36,8 @@ def main() -> None:
         pass
     st = timed.film.stats
 
-    recorded = Renderer(scene, settings)
+    # Recording needs the queries in this process: threads (the rays are the same either way).
+    recorded = Renderer(scene, replace(settings, workers="threads"))
     records: list = []
     recorded.prepared.accel.recorder = records
     for _ in recorded.passes():

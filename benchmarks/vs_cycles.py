@@ -33,6 +33,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import bpy
@@ -127,7 +128,8 @@ def kernel_speed(name: str, args) -> dict:
     for _ in timed.passes():
         pass
     st = timed.film.stats
-    recorded = Renderer(scene, settings)
+    # Recording needs the queries in this process: threads (the rays are the same either way).
+    recorded = Renderer(scene, replace(settings, workers="threads"))
     records: list = []
     recorded.prepared.accel.recorder = records
     for _ in recorded.passes():

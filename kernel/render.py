@@ -176,7 +176,10 @@ class Renderer:
             batches = work.batches(self._batch(work.total))
         else:
             batches = self._adaptive_work() if self.adaptive else self._uniform_work()
-        pool = self._pool = batch_executor(self.prepared, st, self.track_cost, self.track_features)
+        paths = work.total if work is not None else self.film.count.size * st.samples
+        pool = self._pool = batch_executor(
+            self.prepared, st, self.track_cost, self.track_features, paths
+        )
         feed = _Feeder(batches, pool, t0 + st.time_limit if st.time_limit else None)
 
         def stop_requested() -> bool:

@@ -227,18 +227,28 @@ def scene_from_wire(wire: dict):
     )
 
 
-# With more batches at once than this, "auto" traces them in worker processes: measured on the
-# Cornell box (2 cores), threads reach ... of processes' throughput at 2 (see benchmarks).
-AUTO_THREAD_LIMIT = 2
+# "auto" traces in worker processes when at least two batches run at once and the render is
+# long enough to repay their start (a quarter of a second: a fresh interpreter imports numpy and
+# Embree and builds its own BVH). Threads share the GIL for the Python between numpy calls:
+# measured on the Cornell box (2 cores), two threads trace 1.0-1.3x one thread, two processes
+# 1.7-1.8x. PROCESS_MIN_PATHS is about a second of one core's tracing.
+PROCESS_MIN_PATHS = 1 << 19
 
 
 def batch_executor(
-    prepared: PreparedScene, settings: RenderSettings, track_cost: bool, features: bool = False
+    prepared: PreparedScene,
+    settings: RenderSettings,
+    track_cost: bool,
+    features: bool = False,
+    paths: int | None = None,
 ):
     """Threads or worker processes for the renderer's batches (settings.workers); features:
-    trace the denoising features too."""
+    trace the denoising features too; paths: how many the render traces at most (None:
+    unknown, taken as many)."""
     processes = settings.workers == "processes" or (
-        settings.workers == "auto" and settings.threads > AUTO_THREAD_LIMIT
+        settings.workers == "auto"
+        and settings.threads >= 2
+        and (paths is None or paths >= PROCESS_MIN_PATHS)
     )
     if processes:
         return ProcessBatches(

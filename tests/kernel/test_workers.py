@@ -59,3 +59,20 @@ def test_a_cancel_ends_the_workers_at_once(scene) -> None:
     procs = renderer._pool.procs
     assert all(p.poll() is not None for p in procs)  # killed, not left running
     assert stopped - t0 < 2.0 + 1.0
+
+
+def test_auto_traces_long_renders_of_two_threads_in_processes(scene) -> None:
+    from ember.kernel.prepare import PreparedScene
+    from ember.kernel.workers import PROCESS_MIN_PATHS, ThreadBatches, batch_executor
+
+    prepared = PreparedScene(scene, RenderSettings())
+    kinds = {}
+    for threads, paths in ((1, 10 * PROCESS_MIN_PATHS), (2, PROCESS_MIN_PATHS - 1),
+                           (2, PROCESS_MIN_PATHS), (2, None)):  # fmt: skip
+        pool = batch_executor(prepared, RenderSettings(threads=threads), False, paths=paths)
+        kinds[threads, paths] = type(pool)
+        pool.shutdown(wait=False)
+    assert kinds[1, 10 * PROCESS_MIN_PATHS] is ThreadBatches
+    assert kinds[2, PROCESS_MIN_PATHS - 1] is ThreadBatches
+    assert kinds[2, PROCESS_MIN_PATHS] is ProcessBatches
+    assert kinds[2, None] is ProcessBatches
