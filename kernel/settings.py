@@ -59,7 +59,8 @@ class RenderSettings:
     threads: how many batches trace at once, on threads of this process or worker processes.
     workers: "threads", "processes" (each with its own copy of the scene: scales past the GIL,
         costs a start-up of about a quarter of a second), or "auto": processes for renders
-        of two or more threads long enough to repay the start (workers.PROCESS_MIN_PATHS).
+        of two or more threads long enough to repay the start (workers.PROCESS_MIN_PATHS,
+        and no time limit under workers.PROCESS_MIN_SECONDS).
     time_limit: seconds; no new batch starts after it (0 = none). The film keeps what is done.
     noise_target: relative RMSE the whole image should reach (0 = off; Film.relative_rmse_estimate
         measures it). Samples then go where they reduce it most, up to `samples` per pixel

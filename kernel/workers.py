@@ -231,8 +231,10 @@ def scene_from_wire(wire: dict):
 # long enough to repay their start (a quarter of a second: a fresh interpreter imports numpy and
 # Embree and builds its own BVH). Threads share the GIL for the Python between numpy calls:
 # measured on the Cornell box (2 cores), two threads trace 1.0-1.3x one thread, two processes
-# 1.7-1.8x. PROCESS_MIN_PATHS is about a second of one core's tracing.
+# 1.7-1.8x. PROCESS_MIN_PATHS is about a second of one core's tracing; a time limit shorter
+# than PROCESS_MIN_SECONDS keeps threads too (the start would take a good part of it).
 PROCESS_MIN_PATHS = 1 << 19
+PROCESS_MIN_SECONDS = 2.0
 
 
 def batch_executor(
@@ -249,6 +251,7 @@ def batch_executor(
         settings.workers == "auto"
         and settings.threads >= 2
         and (paths is None or paths >= PROCESS_MIN_PATHS)
+        and not 0 < settings.time_limit < PROCESS_MIN_SECONDS
     )
     if processes:
         return ProcessBatches(

@@ -76,3 +76,7 @@ def test_auto_traces_long_renders_of_two_threads_in_processes(scene) -> None:
     assert kinds[2, PROCESS_MIN_PATHS - 1] is ThreadBatches
     assert kinds[2, PROCESS_MIN_PATHS] is ProcessBatches
     assert kinds[2, None] is ProcessBatches
+    short = RenderSettings(threads=2, time_limit=1.0)  # the start would eat half of it
+    pool = batch_executor(prepared, short, False, paths=10 * PROCESS_MIN_PATHS)
+    assert type(pool) is ThreadBatches
+    pool.shutdown(wait=False)
