@@ -48,8 +48,8 @@ class BatchResult:
     sample: np.ndarray  # (N,) sample index of each sample within its pixel
     radiance: np.ndarray  # (N, 3) float64
     alpha: np.ndarray  # (N,)
-    depth: np.ndarray  # (N,) camera-space depth of the camera hit (inf on a miss)
-    normal: np.ndarray  # (N, 3)
+    depth: np.ndarray | None  # (N,) camera-space depth of the camera hit (inf on a miss)
+    normal: np.ndarray | None  # (N, 3) shading normal there (None: not asked for)
     cost: np.ndarray  # (N,) rays each path cast: what a sample of its pixel costs
     rays: dict
     rejected: int
@@ -62,7 +62,8 @@ class Outputs:
     """Per-work-item results of a batch, written as paths pass vertices or finish.
 
     cost (rays each item cast) is kept only when asked for (adaptive sampling weighs pixels by
-    it), and so are the denoising features; the ray counts per kind always."""
+    it), and so are the depth and normal of the camera's hit and the denoising features; the
+    ray counts per kind always."""
 
     def __init__(
         self,
@@ -71,6 +72,8 @@ class Outputs:
         clamp: tuple[float, float] = (0.0, 0.0),
         holdout: bool = False,
         features: Features | None = None,
+        depth: bool = True,
+        normal: bool = True,
     ) -> None:
         self.radiance = np.zeros((3, n))
         # Cycles' Clamp Direct / Indirect (film_clamp_light): a contribution whose R + G + B
@@ -82,8 +85,8 @@ class Outputs:
         # transparent film removes the world from escapes only).
         self.alpha = np.ones(n)
         self.holdout = np.zeros(n) if holdout else None
-        self.depth = np.full(n, np.inf)
-        self.normal = np.zeros((3, n), F32)
+        self.depth = np.full(n, np.inf) if depth else None
+        self.normal = np.zeros((3, n), F32) if normal else None
         self.cost = np.zeros(n) if track_cost else None
         self.features = features
         self.rays = {"camera": 0, "bounce": 0, "shadow": 0, "light_geometry": 0}
@@ -114,15 +117,18 @@ def trace_batch(
     sample: np.ndarray,
     track_cost: bool = False,
     features: bool = False,
+    depth: bool = True,
+    normal: bool = True,
 ) -> BatchResult:
-    """Trace one path per (pixel, sample) pair; returns per-path radiance and aux data
-    (with `features`, the denoising albedo and normal too)."""
+    """Trace one path per (pixel, sample) pair; returns per-path radiance and alpha, and what
+    is asked for: rays per path (track_cost), the camera hit's depth and normal, the denoising
+    albedo and normal (features)."""
     n = pixel.shape[0]
     st = ps.settings
     clamp = (st.clamp_direct / ps.radiance_scale, st.clamp_indirect / ps.radiance_scale)
     camera_from_world = np.linalg.inv(ps.scene.camera.world_from_camera[:3, :3])
     features_state = Features(n, camera_from_world) if features else None
-    out = Outputs(n, track_cost, clamp, ps.has_holdout, features_state)
+    out = Outputs(n, track_cost, clamp, ps.has_holdout, features_state, depth, normal)
     lanes = min(n, LANES)
     seeds = ps.sampler.pixel_seeds(ps.scene.camera.frame_pixel(pixel))
     rev = ps.sampler.reversed_samples(sample)
@@ -144,7 +150,8 @@ def trace_batch(
         radiance[:, ~finite] = 0.0
     f = out.features
     return BatchResult(
-        pixel, sample, radiance.T, out.alpha, out.depth, out.normal.T, out.cost, out.rays,
+        pixel, sample, radiance.T, out.alpha, out.depth,
+        None if out.normal is None else out.normal.T, out.cost, out.rays,
         rejected, out.holdout, f.albedo.T if f else None, f.normal.T if f else None,
     )  # fmt: skip
 
@@ -326,13 +333,17 @@ def _shading_normal(ps, prim, b1, b2, ng):
 
 
 def record_first_hit(ps: PreparedScene, si: SurfaceInteraction, out: Outputs) -> None:
-    """Depth and normal passes at the camera ray's hit."""
+    """Depth and normal passes at the camera ray's hit (when asked for)."""
+    if out.depth is None and out.normal is None:
+        return
     first = np.flatnonzero(si.depth == 0)
     if first.size == 0:
         return
     item = si.item[first]
-    out.depth[item] = camera_depth(ps.scene.camera, ps.frame, gather(si.p, first))
-    scatter(out.normal, item, gather(si.ns, first))
+    if out.depth is not None:
+        out.depth[item] = camera_depth(ps.scene.camera, ps.frame, gather(si.p, first))
+    if out.normal is not None:
+        scatter(out.normal, item, gather(si.ns, first))
 
 
 def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,

@@ -162,36 +162,58 @@ class TriangleEmitters:
 
     def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
         g = gather(self.table, idx)
-        p0, e1, e2, ng = g[self.P0], g[self.E1], g[self.E2], g[self.NG]
-        b = square_to_triangle(u)
-        wi, dist = normalize(p0 + b[0] * e1 + b[1] * e2 - p)
-        spherical, sph = self._spherical(p, p0, e1, e2, ng, g[self.EDGE2])
-        omega = np.ones(p.shape[1], F32)
-        if sph is not None:
-            # Solid-angle lanes: the sampled direction, and the distance to the triangle's
-            # plane along it (the point lies in the triangle by construction).
-            lanes, (a, bb, c, om) = sph
-            use = spherical[lanes]
-            w = square_to_spherical_triangle(select(u, lanes), a, bb, c, om)
-            n = select(ng, lanes)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = dot(select(p0, lanes) - select(p, lanes), n) / dot(w, n)
-            scatter(wi, lanes, np.where(use, w, select(wi, lanes)))
-            dist[lanes] = np.where(use, t, dist[lanes])
-            omega[lanes] = np.where(use, om, 1)
+        p0, ng = g[self.P0], g[self.NG]
+        spherical, sph = self._spherical(p, p0, g[self.E1], g[self.E2], ng, g[self.EDGE2])
+        every = sph is not None and sph[0] is ALL and bool(spherical.all())
+        if every:  # all by solid angle (a large light in a small room): no area samples
+            wi, dist, omega = self._spherical_samples(p, p0, ng, u, sph[1])
+        else:
+            wi, dist, omega = self._mixed_samples(p, g, u, spherical, sph)
         cos_l = -dot(wi, ng)
         facing = np.where(g[self.TWO_SIDED] > 0, np.abs(cos_l), cos_l)
         # A light seen edge-on has pdf -> inf and contribution -> 0: rejected, not divided by 0.
         ok = (dist > 0) & (facing > 0)
         pmf = self.pmf_of(idx)
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-            pdf = np.where(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
+            if every:
+                pdf = pmf / omega
+            else:
+                pdf = np.where(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
         ok &= np.isfinite(pdf) & (pdf > 0) & np.isfinite(dist)
         offset = g[self.OFFSET] / np.maximum(np.abs(cos_l), F32(1e-2))
         radiance = gather(self.radiance, idx)
         if self.textured is not None:
             radiance = self._textured_radiance(radiance, idx, g, p + wi * np.where(ok, dist, 0))
         out.put(sel, wi, dist, radiance, pdf, ok, target_offset=offset)
+
+    @staticmethod
+    def _spherical_samples(p, p0, ng, u, sph):
+        """(wi, dist, omega): directions uniform in the lanes' spherical triangles, and the
+        distance to the triangle's plane along them (the point lies in the triangle by
+        construction)."""
+        a, b, c, omega = sph
+        wi = square_to_spherical_triangle(u, a, b, c, omega)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dist = dot(p0 - p, ng) / dot(wi, ng)
+        return wi, dist, omega
+
+    def _mixed_samples(self, p, g, u, spherical, sph):
+        """(wi, dist, omega): points uniform in area, replaced by solid-angle directions in the
+        `spherical` lanes (omega 1 elsewhere)."""
+        p0, ng = g[self.P0], g[self.NG]
+        b = square_to_triangle(u)
+        wi, dist = normalize(p0 + b[0] * g[self.E1] + b[1] * g[self.E2] - p)
+        omega = np.ones(p.shape[1], F32)
+        if sph is not None:
+            lanes = sph[0]
+            use = spherical[lanes]
+            w, t, om = self._spherical_samples(
+                select(p, lanes), select(p0, lanes), select(ng, lanes), select(u, lanes), sph[1]
+            )
+            scatter(wi, lanes, np.where(use, w, select(wi, lanes)))
+            dist[lanes] = np.where(use, t, dist[lanes])
+            omega[lanes] = np.where(use, om, 1)
+        return wi, dist, omega
 
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:
         return gather(self.pmf32, idx)

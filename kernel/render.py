@@ -69,9 +69,10 @@ class Renderer:
         rows, cols = scene.camera.film_shape
         self.adaptive = settings.noise_target > 0
         self.film = Film(rows, cols, film_layout(layout, settings))
-        # Rays per sample of each pixel (film.cost_sum), when the layout keeps them.
-        self.track_cost = self.film.cost_sum is not None
-        self.track_features = self.film.albedo_sum is not None  # the denoising features
+        # What batches report beyond radiance and alpha: what the film keeps (workers.Tracked).
+        film = self.film
+        self.track = (film.cost_sum is not None, film.albedo_sum is not None,
+                      film.depth_sum is not None, film.normal_sum is not None)  # fmt: skip
         # The odd-indexed half of the pilot, for adaptive.py's cross-validation.
         self.pilot = min(settings.adaptive_min_samples, settings.samples)
         self.pilot_half = Film(rows, cols, PILOT_HALF_LAYOUT) if self.adaptive else None
@@ -177,9 +178,7 @@ class Renderer:
         else:
             batches = self._adaptive_work() if self.adaptive else self._uniform_work()
         paths = work.total if work is not None else self.film.count.size * st.samples
-        pool = self._pool = batch_executor(
-            self.prepared, st, self.track_cost, self.track_features, paths
-        )
+        pool = self._pool = batch_executor(self.prepared, st, self.track, paths)
         feed = _Feeder(batches, pool, t0 + st.time_limit if st.time_limit else None)
 
         def stop_requested() -> bool:
@@ -248,8 +247,8 @@ class Renderer:
                     res.pixel[half],
                     res.radiance[half],
                     res.alpha[half],
-                    res.depth[half],
-                    res.normal[half],
+                    None if res.depth is None else res.depth[half],
+                    None if res.normal is None else res.normal[half],
                     res.cost[half],
                     None if res.holdout is None else res.holdout[half],
                 )

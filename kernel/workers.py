@@ -10,11 +10,13 @@ Blender's bundled Python inside Blender and in `blender -b`), running a bootstra
 this kernel package from its folder under a private name: inside Blender the add-on's package
 (bl_ext.<repo>.ember) exists only in Blender's own interpreter, so nothing is pickled by class
 or function name. Parent and workers exchange plain arrays over a localhost connection: the
-scene's fields once, then batches of (pixel, sample) and their results.
+scene's fields once per render, then batches of (pixel, sample) and their results. Workers
+outlive a render that ends with nothing in flight and serve the next one (WorkerProcesses).
 """
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import os
 import secrets
@@ -22,6 +24,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from multiprocessing.connection import Client, Connection, answer_challenge, deliver_challenge
 from pathlib import Path
@@ -48,13 +51,17 @@ serve((host, int(port)), key)
 START_SECONDS = 60.0  # a worker that has not connected by then failed to start
 
 
+# What batches report beyond radiance and alpha, as trace_batch's arguments after the work:
+# (rays per path, denoising features, the camera hit's depth, its normal).
+Tracked = tuple[bool, bool, bool, bool]
+TRACK_ALL: Tracked = (True, True, True, True)
+
+
 class ThreadBatches:
     """Batches traced by threads sharing the prepared scene."""
 
-    def __init__(
-        self, prepared: PreparedScene, threads: int, track_cost: bool, features: bool = False
-    ) -> None:
-        self.prepared, self.track = prepared, (track_cost, features)
+    def __init__(self, prepared: PreparedScene, threads: int, track: Tracked = TRACK_ALL) -> None:
+        self.prepared, self.track = prepared, track
         self.pool = ThreadPoolExecutor(threads)
 
     def submit(self, pixel, sample) -> Future:
@@ -66,6 +73,98 @@ class ThreadBatches:
         self.pool.shutdown(wait=wait, cancel_futures=True)
 
 
+class WorkerProcesses:
+    """Started and connected worker interpreters, kept between renders: a render's processes
+    go back to `_IDLE` when it ends with nothing in flight, so the next render (an animation's
+    next frame, another F12) skips the start. A worker leaves by itself after IDLE_SECONDS
+    without a message; the parent reuses one only well within that time."""
+
+    def __init__(self, count: int) -> None:
+        key = secrets.token_bytes(16)
+        server = socket.create_server(("127.0.0.1", 0))  # localhost only
+        server.settimeout(START_SECONDS)
+        host, port = server.getsockname()[:2]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        argv = [sys.executable, "-c", _BOOTSTRAP, str(KERNEL_DIR), f"{host}:{port}", key.hex()]
+        self.procs = [subprocess.Popen(argv, env=env) for _ in range(count)]
+        self.conns: list[Connection] = []
+        try:
+            for _ in range(count):
+                self.conns.append(_accept(server, key, self.procs))
+        except BaseException:
+            self.kill()
+            raise
+        finally:
+            server.close()
+        self.idle_since = time.monotonic()
+
+    @property
+    def count(self) -> int:
+        return len(self.procs)
+
+    def reusable(self, count: int) -> bool:
+        """Alive, this many, and idle for well under the workers' own timeout."""
+        fresh = time.monotonic() - self.idle_since < REUSE_SECONDS
+        return fresh and self.count == count and all(p.poll() is None for p in self.procs)
+
+    def stop(self) -> None:
+        """Ask the workers to leave, and wait for them."""
+        for conn in self.conns:
+            try:
+                conn.send(("stop",))
+            except OSError:
+                pass
+        self._reap()
+
+    def kill(self) -> None:
+        """End the workers now (whatever they are tracing)."""
+        for proc in self.procs:
+            proc.kill()
+        self._reap()
+
+    def _reap(self) -> None:
+        for proc in self.procs:
+            proc.wait()
+        for conn in self.conns:
+            conn.close()
+
+
+IDLE_SECONDS = 600.0  # a worker with no message for this long leaves
+REUSE_SECONDS = IDLE_SECONDS - 60.0  # the parent reuses idle workers only before this
+_IDLE: list[WorkerProcesses] = []  # at most one set, waiting for the next render
+_IDLE_LOCK = threading.Lock()
+
+
+def _acquire(count: int) -> WorkerProcesses:
+    """Idle workers of this count if there are any fit to reuse, else new ones."""
+    with _IDLE_LOCK:
+        idle = _IDLE.pop() if _IDLE else None
+    if idle is not None:
+        if idle.reusable(count):
+            return idle
+        idle.stop()
+    return WorkerProcesses(count)
+
+
+def _release(workers: WorkerProcesses) -> None:
+    """Keep workers that are done (nothing in flight) for the next render."""
+    workers.idle_since = time.monotonic()
+    with _IDLE_LOCK:
+        previous = _IDLE.pop() if _IDLE else None
+        _IDLE.append(workers)
+    if previous is not None:
+        previous.stop()
+
+
+@atexit.register
+def _stop_idle_workers() -> None:
+    with _IDLE_LOCK:
+        idle = list(_IDLE)
+        _IDLE.clear()
+    for workers in idle:
+        workers.stop()
+
+
 class ProcessBatches:
     """Batches traced by worker processes, each with its own prepared scene. At most one batch
     per worker is in flight (the renderer keeps `workers` batches in flight)."""
@@ -75,33 +174,22 @@ class ProcessBatches:
         scene,
         settings: RenderSettings,
         workers: int,
-        track_cost: bool,
-        features: bool = False,
+        track: Tracked = TRACK_ALL,
     ):
-        self.track = (track_cost, features)
-        key = secrets.token_bytes(16)
-        server = socket.create_server(("127.0.0.1", 0))  # localhost only
-        server.settimeout(START_SECONDS)
-        host, port = server.getsockname()[:2]
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
-        argv = [sys.executable, "-c", _BOOTSTRAP, str(KERNEL_DIR), f"{host}:{port}", key.hex()]
-        self.procs = [subprocess.Popen(argv, env=env) for _ in range(workers)]
-        wire = scene_to_wire(scene), dataclasses.asdict(settings)
-        self.conns = []
+        self.track = track
+        self.workers = _acquire(workers)
+        self.procs, self.conns = self.workers.procs, self.workers.conns
+        wire = ("scene", scene_to_wire(scene), dataclasses.asdict(settings))
         try:
-            for _ in range(workers):
-                conn = _accept(server, key, self.procs)
+            for conn in self.conns:
                 conn.send(wire)
-                self.conns.append(conn)
         except BaseException:
-            for proc in self.procs:
-                proc.kill()
+            self.workers.kill()
             raise
-        finally:
-            server.close()
         self.idle = list(range(workers))
         self.queue: list = []
         self.lock = threading.Lock()
+        self.failed = False
         self.readers = [
             threading.Thread(target=self._read, args=(k,), daemon=True) for k in range(workers)
         ]
@@ -127,15 +215,20 @@ class ProcessBatches:
             self.conns[k].send(("batch", pixel, sample, *self.track))
 
     def _read(self, k: int) -> None:
+        """Results of worker k until it acknowledges a release, or fails."""
         conn = self.conns[k]
         while True:
             try:
                 reply = conn.recv()
             except (EOFError, OSError):
                 reply = RuntimeError("an Ember worker process ended")
+            if isinstance(reply, str):  # RELEASED: the worker dropped the scene
+                return
             with self.lock:
                 future = self.pending.pop(k, None)
-                if not isinstance(reply, Exception):
+                if isinstance(reply, Exception):
+                    self.failed = True
+                else:
                     self.idle.append(k)
                     self._dispatch()
             if future is not None:
@@ -147,22 +240,27 @@ class ProcessBatches:
                 return
 
     def shutdown(self, wait: bool) -> None:
-        """Stop the workers: let the batches in flight finish (wait) or end them now."""
+        """Stop tracing: let the batches in flight finish (wait) or end them now (killing the
+        workers). Workers left with nothing to do are kept for the next render."""
         with self.lock:
             for future, _, _ in self.queue:
                 future.cancel()
             self.queue.clear()
-        for proc, conn in zip(self.procs, self.conns, strict=True):
-            try:
-                conn.send(("stop",))
-            except OSError:
-                pass
-            if not wait:
-                proc.kill()
-        for proc in self.procs:
-            proc.wait()
+            busy = bool(self.pending)
+        if (busy and not wait) or self.failed:
+            self.workers.kill()
+            return
         for conn in self.conns:
-            conn.close()
+            try:
+                conn.send(("release",))
+            except OSError:
+                self.failed = True
+        for reader in self.readers:
+            reader.join()
+        if self.failed:
+            self.workers.kill()
+        else:
+            _release(self.workers)
 
 
 def _accept(server: socket.socket, key: bytes, procs) -> Connection:
@@ -180,21 +278,39 @@ def _accept(server: socket.socket, key: bytes, procs) -> Connection:
     return conn
 
 
+RELEASED = "released"  # a worker's reply to "release"
+
+
 def serve(address, key: bytes) -> None:
-    """A worker's loop: the scene once, then batches until told to stop."""
+    """A worker's loop: a scene, its batches, a release; again for the next render, until told
+    to stop, the parent leaves or IDLE_SECONDS pass without a message."""
     conn = Client(address, authkey=key)
-    wire, settings = conn.recv()
-    prepared = PreparedScene(scene_from_wire(wire), RenderSettings(**settings))
-    while True:
-        message = conn.recv()
-        if message[0] == "stop":
-            return
-        _, pixel, sample, track_cost, features = message
-        try:
-            res = trace_batch(prepared, pixel, sample, track_cost, features)
-            conn.send(tuple(getattr(res, f.name) for f in dataclasses.fields(res)))
-        except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
-            conn.send(RuntimeError(f"{type(exc).__name__}: {exc}"))
+    prepared = None
+    try:
+        while conn.poll(IDLE_SECONDS):
+            message = conn.recv()
+            if message[0] == "stop":
+                return
+            if message[0] == "scene":
+                _, wire, settings = message
+                prepared = PreparedScene(scene_from_wire(wire), RenderSettings(**settings))
+            elif message[0] == "release":
+                prepared = None  # the scene's memory goes back before the next render
+                conn.send(RELEASED)
+            else:
+                conn.send(_traced(prepared, message))
+    except (EOFError, OSError):
+        return  # the parent has gone
+
+
+def _traced(prepared: PreparedScene, message):
+    """A batch's result as plain fields, or the error to re-raise in the parent."""
+    _, pixel, sample, *track = message
+    try:
+        res = trace_batch(prepared, pixel, sample, *track)
+        return tuple(getattr(res, f.name) for f in dataclasses.fields(res))
+    except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
 
 
 # ---- the scene as plain data ----------------------------------------------------------------
@@ -240,13 +356,12 @@ PROCESS_MIN_SECONDS = 2.0
 def batch_executor(
     prepared: PreparedScene,
     settings: RenderSettings,
-    track_cost: bool,
-    features: bool = False,
+    track: Tracked = TRACK_ALL,
     paths: int | None = None,
 ):
-    """Threads or worker processes for the renderer's batches (settings.workers); features:
-    trace the denoising features too; paths: how many the render traces at most (None:
-    unknown, taken as many)."""
+    """Threads or worker processes for the renderer's batches (settings.workers), reporting
+    what `track` asks for; paths: how many the render traces at most (None: unknown, taken as
+    many)."""
     processes = settings.workers == "processes" or (
         settings.workers == "auto"
         and settings.threads >= 2
@@ -254,7 +369,5 @@ def batch_executor(
         and not 0 < settings.time_limit < PROCESS_MIN_SECONDS
     )
     if processes:
-        return ProcessBatches(
-            prepared.scene, prepared.settings, settings.threads, track_cost, features
-        )
-    return ThreadBatches(prepared, settings.threads, track_cost, features)
+        return ProcessBatches(prepared.scene, prepared.settings, settings.threads, track)
+    return ThreadBatches(prepared, settings.threads, track)

@@ -42,7 +42,13 @@ def hit_probability(pixel: np.ndarray) -> np.ndarray:
 
 
 def synthetic_batch(
-    ps, pixel: np.ndarray, sample: np.ndarray, track_cost=False, features=False
+    ps,
+    pixel: np.ndarray,
+    sample: np.ndarray,
+    track_cost=False,
+    features=False,
+    depth=True,
+    normal=True,
 ) -> BatchResult:
     sampler = ps.sampler
     u = sampler.draw(sampler.pixel_seeds(pixel), sampler.reversed_samples(sample), 0, 1)[0]

@@ -39,7 +39,7 @@ def test_processes_render_the_image_threads_render(scene) -> None:
 
 
 def test_a_worker_that_dies_fails_its_batch_with_a_clear_error(scene) -> None:
-    pool = ProcessBatches(scene, RenderSettings(), workers=1, track_cost=False)
+    pool = ProcessBatches(scene, RenderSettings(), workers=1)
     try:
         pool.procs[0].kill()
         future = pool.submit(np.arange(10), np.zeros(10, np.int64))
@@ -69,7 +69,7 @@ def test_auto_traces_long_renders_of_two_threads_in_processes(scene) -> None:
     kinds = {}
     for threads, paths in ((1, 10 * PROCESS_MIN_PATHS), (2, PROCESS_MIN_PATHS - 1),
                            (2, PROCESS_MIN_PATHS), (2, None)):  # fmt: skip
-        pool = batch_executor(prepared, RenderSettings(threads=threads), False, paths=paths)
+        pool = batch_executor(prepared, RenderSettings(threads=threads), paths=paths)
         kinds[threads, paths] = type(pool)
         pool.shutdown(wait=False)
     assert kinds[1, 10 * PROCESS_MIN_PATHS] is ThreadBatches
@@ -77,6 +77,34 @@ def test_auto_traces_long_renders_of_two_threads_in_processes(scene) -> None:
     assert kinds[2, PROCESS_MIN_PATHS] is ProcessBatches
     assert kinds[2, None] is ProcessBatches
     short = RenderSettings(threads=2, time_limit=1.0)  # the start would eat half of it
-    pool = batch_executor(prepared, short, False, paths=10 * PROCESS_MIN_PATHS)
+    pool = batch_executor(prepared, short, paths=10 * PROCESS_MIN_PATHS)
     assert type(pool) is ThreadBatches
     pool.shutdown(wait=False)
+
+
+def test_the_next_render_reuses_the_workers_and_renders_the_same_image(scene) -> None:
+    settings = RenderSettings(samples=6, threads=2, batch_size=1000, seed=4, workers="processes")
+    first = Renderer(scene, settings)
+    for _ in first.passes():
+        pass
+    second = Renderer(scene, settings)
+    for _ in second.passes():
+        pass
+    pids = [p.pid for p in first._pool.procs]
+    assert [p.pid for p in second._pool.procs] == pids  # no new start
+    assert all(p.poll() is None for p in second._pool.procs)  # idle, waiting for the next
+    np.testing.assert_array_equal(first.film.sum, second.film.sum)
+    by_threads = render(scene, replace(settings, workers="threads"))
+    np.testing.assert_array_equal(second.film.sum, by_threads.sum)
+
+
+def test_idle_workers_that_died_are_replaced(scene) -> None:
+    settings = RenderSettings(samples=2, threads=2, batch_size=1000, workers="processes")
+    first = Renderer(scene, settings)
+    for _ in first.passes():
+        pass
+    for proc in first._pool.procs:
+        proc.kill()
+        proc.wait()
+    again = render(scene, settings)
+    assert again.count.min() == 2
