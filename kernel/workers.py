@@ -20,14 +20,18 @@ import atexit
 import dataclasses
 import os
 import secrets
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from multiprocessing.connection import Client, Connection, answer_challenge, deliver_challenge
 from pathlib import Path
+
+import numpy as np
 
 from . import scene as scene_module
 from .integrator import BatchResult, trace_batch
@@ -179,12 +183,14 @@ class ProcessBatches:
         self.track = track
         self.workers = _acquire(workers)
         self.procs, self.conns = self.workers.procs, self.workers.conns
-        wire = ("scene", scene_to_wire(scene), dataclasses.asdict(settings))
+        self.shared = SharedArrays()
         try:
+            wire = ("scene", self.shared.share(scene_to_wire(scene)), dataclasses.asdict(settings))
             for conn in self.conns:
                 conn.send(wire)
         except BaseException:
             self.workers.kill()
+            self.shared.remove()
             raise
         self.idle = list(range(workers))
         self.queue: list = []
@@ -249,6 +255,7 @@ class ProcessBatches:
             busy = bool(self.pending)
         if (busy and not wait) or self.failed:
             self.workers.kill()
+            self.shared.remove()
             return
         for conn in self.conns:
             try:
@@ -261,6 +268,7 @@ class ProcessBatches:
             self.workers.kill()
         else:
             _release(self.workers)
+        self.shared.remove()  # the workers have dropped their maps
 
 
 def _accept(server: socket.socket, key: bytes, procs) -> Connection:
@@ -292,8 +300,7 @@ def serve(address, key: bytes) -> None:
             if message[0] == "stop":
                 return
             if message[0] == "scene":
-                _, wire, settings = message
-                prepared = PreparedScene(scene_from_wire(wire), RenderSettings(**settings))
+                prepared = _prepared(*message[1:])
             elif message[0] == "release":
                 prepared = None  # the scene's memory goes back before the next render
                 conn.send(RELEASED)
@@ -301,6 +308,11 @@ def serve(address, key: bytes) -> None:
                 conn.send(_traced(prepared, message))
     except (EOFError, OSError):
         return  # the parent has gone
+
+
+def _prepared(wire, settings: dict) -> PreparedScene:
+    """The render's scene, prepared (its large arrays mapped: SharedArrays)."""
+    return PreparedScene(scene_from_wire(unshare(wire)), RenderSettings(**settings))
 
 
 def _traced(prepared: PreparedScene, message):
@@ -311,6 +323,54 @@ def _traced(prepared: PreparedScene, message):
         return tuple(getattr(res, f.name) for f in dataclasses.fields(res))
     except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
         return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+# ---- large arrays, shared ------------------------------------------------------------------
+SHARE_MIN_BYTES = 1 << 20  # arrays this large go to workers as mapped files, not pickles
+_SHARED_KEY = "__ember_shared__"
+
+
+class SharedArrays:
+    """A scene's large arrays written once to files that every worker maps copy-on-write
+    (np.memmap), so N workers add no copy of an 8K image or a large mesh and nothing large is
+    pickled. Files go to /dev/shm where it exists (memory, not disk), else the temporary folder;
+    they are removed once the workers are done with the render."""
+
+    def __init__(self) -> None:
+        self.folder: str | None = None
+
+    def share(self, value):
+        """`value` (nested dicts, lists and tuples of arrays) with its large arrays replaced by
+        descriptions of their files."""
+        if isinstance(value, dict):
+            return {k: self.share(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return type(value)(self.share(v) for v in value)
+        if isinstance(value, np.ndarray) and value.size and value.nbytes >= SHARE_MIN_BYTES:
+            if self.folder is None:
+                shm = "/dev/shm" if os.path.isdir("/dev/shm") else None
+                self.folder = tempfile.mkdtemp(prefix="ember-", dir=shm)
+            path = os.path.join(self.folder, f"{len(os.listdir(self.folder))}.bin")
+            value.tofile(path)  # C order, whatever the array's layout
+            return {_SHARED_KEY: path, "dtype": value.dtype.str, "shape": value.shape}
+        return value
+
+    def remove(self) -> None:
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+            self.folder = None
+
+
+def unshare(value):
+    """The inverse of SharedArrays.share, in a worker: files mapped copy-on-write."""
+    if isinstance(value, dict):
+        if _SHARED_KEY in value:
+            shape = tuple(value["shape"])
+            return np.memmap(value[_SHARED_KEY], np.dtype(value["dtype"]), "c", shape=shape)
+        return {k: unshare(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(unshare(v) for v in value)
+    return value
 
 
 # ---- the scene as plain data ----------------------------------------------------------------

@@ -4,6 +4,7 @@ error, stop at once on a cancel, and leave no process behind."""
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import replace
 
@@ -108,3 +109,26 @@ def test_idle_workers_that_died_are_replaced(scene) -> None:
         proc.wait()
     again = render(scene, settings)
     assert again.count.min() == 2
+
+
+def test_large_arrays_reach_the_workers_as_shared_files(scene, monkeypatch) -> None:
+    """Every array over SHARE_MIN_BYTES is mapped, not pickled: with the threshold at 0, all
+    of them; the image is the threads' image and the files are gone after the render."""
+    from ember.kernel import workers
+
+    made = []
+    share = workers.SharedArrays.share
+
+    def recording_share(self, value):
+        out = share(self, value)
+        made.append(self.folder)
+        return out
+
+    monkeypatch.setattr(workers, "SHARE_MIN_BYTES", 0)
+    monkeypatch.setattr(workers.SharedArrays, "share", recording_share)
+    settings = RenderSettings(samples=4, threads=2, batch_size=1000, seed=2)
+    by_processes = render(scene, replace(settings, workers="processes"))
+    by_threads = render(scene, replace(settings, workers="threads"))
+    np.testing.assert_array_equal(by_processes.sum, by_threads.sum)
+    folder = made[-1]
+    assert folder is not None and not os.path.exists(folder)
