@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .vec import dot
+from .vec import cross, dot
 
 INV_PI = 1.0 / np.pi
 INV_2PI = 0.5 / np.pi
@@ -83,12 +83,6 @@ def square_to_triangle(u: np.ndarray) -> np.ndarray:
 # ---- spherical triangles ---------------------------------------------------------------------
 
 
-def _cross(a, b):
-    return np.stack(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _unit(a):
     return a * (1 / np.sqrt(np.maximum(dot(a, a), np.finfo(a.dtype).tiny)))
 
@@ -100,7 +94,7 @@ def spherical_triangle(p: np.ndarray, v0: np.ndarray, v1: np.ndarray, v2: np.nda
     hemisphere and beyond). In the inputs' precision (float32: PBRT 4th ed. samples spherical
     triangles in float too, above a minimum solid angle)."""
     a, b, c = _unit(v0 - p), _unit(v1 - p), _unit(v2 - p)
-    det = np.abs(dot(a, _cross(b, c)))
+    det = np.abs(dot(a, cross(b, c)))
     omega = 2 * np.arctan2(det, 1 + dot(a, b) + dot(b, c) + dot(c, a))
     return a, b, c, omega
 
@@ -120,7 +114,7 @@ def square_to_spherical_triangle(u: np.ndarray, a, b, c, omega: np.ndarray) -> n
     In the inputs' precision. float32 is exact enough above lights.MIN_SPHERICAL_AREA (1e-2 sr):
     below ~1e-3 sr, sin b' = sqrt(1 - cos^2 b') of the short arc from a to c' loses ~3e-4 of its
     length and a chi^2 test at 1e6 samples fails (measured at 4e-4 sr)."""
-    n_ab, n_ca = _unit(_cross(a, b)), _unit(_cross(c, a))
+    n_ab, n_ca = _unit(cross(a, b)), _unit(cross(c, a))
     cos_a = np.clip(-dot(n_ab, n_ca), -1, 1)
     sin_a = np.sqrt(np.maximum(0, 1 - cos_a * cos_a))
     # Area of the sub-triangle to sample, A' = u0 omega, then the point c' on edge a-c. Arvo

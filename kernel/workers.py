@@ -199,7 +199,7 @@ class ProcessBatches:
         self.readers = [
             threading.Thread(target=self._read, args=(k,), daemon=True) for k in range(workers)
         ]
-        self.pending: dict[int, Future] = {}
+        self.pending: dict[int, tuple] = {}  # worker -> (future, pixel, sample) it traces
         for reader in self.readers:
             reader.start()
 
@@ -217,7 +217,7 @@ class ProcessBatches:
             if not future.set_running_or_notify_cancel():
                 self.idle.append(k)
                 continue
-            self.pending[k] = future
+            self.pending[k] = (future, pixel, sample)
             self.conns[k].send(("batch", pixel, sample, *self.track))
 
     def _read(self, k: int) -> None:
@@ -231,7 +231,7 @@ class ProcessBatches:
             if isinstance(reply, str):  # RELEASED: the worker dropped the scene
                 return
             with self.lock:
-                future = self.pending.pop(k, None)
+                future, pixel, sample = self.pending.pop(k, (None, None, None))
                 if isinstance(reply, Exception):
                     self.failed = True
                 else:
@@ -241,7 +241,7 @@ class ProcessBatches:
                 if isinstance(reply, Exception):
                     future.set_exception(reply)
                 else:
-                    future.set_result(BatchResult(*reply))
+                    future.set_result(BatchResult(pixel, sample, *reply))
             if isinstance(reply, Exception):
                 return
 
@@ -320,7 +320,8 @@ def _traced(prepared: PreparedScene, message):
     _, pixel, sample, *track = message
     try:
         res = trace_batch(prepared, pixel, sample, *track)
-        return tuple(getattr(res, f.name) for f in dataclasses.fields(res))
+        # All but the work items, which the parent keeps: a fifth less to send.
+        return tuple(getattr(res, f.name) for f in dataclasses.fields(res)[2:])
     except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
         return RuntimeError(f"{type(exc).__name__}: {exc}")
 
