@@ -199,28 +199,26 @@ class Film:
         if pixel.size == 0:
             return
         where, local, n = _footprint(pixel)
-
-        def per_channel(values: np.ndarray) -> np.ndarray:
-            return np.stack([np.bincount(local, values[:, c], n) for c in range(3)], axis=1)
-
+        per_pixel = _PerPixel(local, n)
+        per_channel, total = per_pixel.channels, per_pixel.total
         increments = [
             (self.sum, where, per_channel(radiance)),
-            (self.count, where, np.bincount(local, None, n)),
+            (self.count, where, total(None)),
         ]
         if self.alpha_sum is not None:
-            increments.append((self.alpha_sum, where, np.bincount(local, alpha, n)))
+            increments.append((self.alpha_sum, where, total(alpha)))
         if self.depth_sum is not None:
             hit = np.isfinite(depth)
-            increments.append((self.depth_sum, where, np.bincount(local[hit], depth[hit], n)))
-            increments.append((self.depth_count, where, np.bincount(local[hit], None, n)))
+            increments.append((self.depth_sum, where, total(np.where(hit, depth, 0.0))))
+            increments.append((self.depth_count, where, total(hit)))
         if self.normal_sum is not None:
             increments.append((self.normal_sum, where, per_channel(normal)))
         if self.cost_sum is not None and cost is not None:
-            increments.append((self.cost_sum, where, np.bincount(local, cost, n)))
+            increments.append((self.cost_sum, where, total(cost)))
         if holdout is not None:
             if self.holdout_sum is None:
                 self.holdout_sum = np.zeros(self.height * self.width)
-            increments.append((self.holdout_sum, where, np.bincount(local, holdout, n)))
+            increments.append((self.holdout_sum, where, total(holdout)))
         if self.albedo_sum is not None and albedo is not None:
             increments.append((self.albedo_sum, where, per_channel(albedo)))
             increments.append((self.feature_normal_sum, where, per_channel(feature_normal)))
@@ -379,6 +377,28 @@ def _footprint(pixel: np.ndarray) -> tuple[slice | np.ndarray, np.ndarray, int]:
         return slice(lo, hi), pixel - lo, hi - lo
     where, local = np.unique(pixel, return_inverse=True)
     return where, local, where.size
+
+
+class _PerPixel:
+    """Sums of a batch's per-sample values over the pixels of its footprint (local indices in
+    [0, n)). A batch of one sample each of a run of pixels, in order (a uniform render's
+    batches), has its sums already: the values themselves, without a bincount per channel."""
+
+    def __init__(self, local: np.ndarray, n: int) -> None:
+        self.local, self.n = local, n
+        self.run = local.size == n and local[0] == 0 and bool((np.diff(local) == 1).all())
+
+    def total(self, values: np.ndarray | None) -> np.ndarray:
+        """(n,) sums of (N,) values (None: of ones, the sample counts)."""
+        if self.run:
+            return np.ones(self.n, np.uint32) if values is None else values
+        return np.bincount(self.local, values, self.n)
+
+    def channels(self, values: np.ndarray) -> np.ndarray:
+        """(n, 3) sums of (N, 3) values."""
+        if self.run:
+            return values
+        return np.stack([np.bincount(self.local, values[:, c], self.n) for c in range(3)], axis=1)
 
 
 def _add_all_or_nothing(increments: list) -> None:
