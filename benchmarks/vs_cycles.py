@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -41,6 +42,7 @@ import numpy as np
 
 from ember.benchmarks.convergence import CACHE, REPO, Reference, relative_mse
 from ember.benchmarks.cycles_compare import configure_cycles, configure_ember, render_exr
+from ember.benchmarks.threads import gil_share, throughput
 from ember.examples import cornell_box
 from ember.kernel import Renderer, RenderSettings, scenes
 
@@ -213,7 +215,60 @@ def write_report(results: dict, args, out: Path) -> None:
             f"| {TITLES[name]} | {a['seconds']:.2f} s, {a['rel_rmse']:.4f} | "
             f"{b['seconds']:.2f} s, {b['rel_rmse']:.4f} |"
         )
+    lines += cores_section(results.get("cores"))
+    lines += [
+        "",
+        f"Load average before and after the run: {results['load'][0]}, {results['load'][1]} "
+        "(a shared machine: other work slows either engine). Ember traces in worker processes "
+        "(two threads of one process trace barely faster than one: the Python between numpy "
+        "calls holds the GIL); the first render of a session starts them (about 0.25 s), the "
+        "timed renders here reuse them, as a second F12 or an animation's next frame does.",
+    ]
     (out / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def cores(args) -> dict:
+    """Throughput on one thread, two threads and two worker processes (cornell_large, the
+    kernel alone), the GIL share of a tracing thread and the scaling it predicts."""
+    scene = SCENES["cornell_large"](args.resolution)
+    runs = {
+        "threads_1": throughput(scene, 1, "threads", args.kernel_spp),
+        "threads_2": throughput(scene, 2, "threads", args.kernel_spp),
+        "processes_2": throughput(scene, 2, "processes", args.kernel_spp),
+    }
+    g = gil_share("cornell_large", args.resolution)
+    e = runs["processes_2"]["rays_per_second"] / (2 * runs["threads_1"]["rays_per_second"])
+    model = {
+        n: {"threads": None if g is None else n / (1 + (n - 1) * g), "processes": n * e}
+        for n in (8, 16)
+    }
+    return {"runs": runs, "gil_share": g, "process_efficiency": e, "model": model}
+
+
+def cores_section(c: dict | None) -> list[str]:
+    if c is None:
+        return []
+    one = c["runs"]["threads_1"]["rays_per_second"]
+    lines = ["", "Cores (Cornell box, ceiling-sized light, the kernel alone, M rays/s):", ""]
+    lines += ["| one thread | two threads | two worker processes |", "| --- | --- | --- |"]
+    rates = [c["runs"][k]["rays_per_second"] for k in ("threads_1", "threads_2", "processes_2")]
+    lines.append("| " + " | ".join(f"{r / 1e6:.2f} ({r / one:.2f}x)" for r in rates) + " |")
+    g = c["gil_share"]
+    held = "not measured (py-spy could not attach)" if g is None else f"{g:.0%} of its time"
+    lines += [
+        "",
+        f"A tracing thread holds the GIL {held} (py-spy --gil). Modelled speed-up over one "
+        f"thread, threads by Amdahl's law N / (1 + (N - 1) g), processes as N x the measured "
+        f"efficiency of two ({c['process_efficiency']:.2f}, held constant: optimistic where "
+        "memory bandwidth binds):",
+        "",
+        "| cores | threads | processes |",
+        "| --- | --- | --- |",
+    ]
+    for n, m in c["model"].items():
+        t = "?" if m["threads"] is None else f"{m['threads']:.1f}x"
+        lines.append(f"| {n} | {t} | {m['processes']:.1f}x |")
+    return lines
 
 
 def parse_args(argv):
@@ -248,8 +303,11 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{platform.machine()}, {platform.python_version()}",
         "commit": commit,
         "bpy": bpy.app.version_string,
+        "load": [os.getloadavg()[0]],
         "scenes": {name: run_scene(name, args, work) for name in args.scenes.split(",")},
     }
+    results["cores"] = None if args.quick else cores(args)
+    results["load"].append(os.getloadavg()[0])
     write_report(results, args, args.out)
     print(f"wrote {args.out / 'README.md'}")
     return 0

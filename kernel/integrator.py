@@ -26,7 +26,7 @@ from . import surface
 from .camera import camera_depth
 from .denoising import Features
 from .geometry import SHADOW_SHORTEN, spawn
-from .lights import DISTANT
+from .lights import DISTANT, solid_angle_ok
 from .mis import mis_weight
 from .prepare import PreparedScene
 from .sampler import unit_f32
@@ -241,7 +241,8 @@ def _area_light_hits(ps, paths, t_surface, camera, out, travelled) -> None:
     cos_l = -dot(gather(ps.light_tris.ng, lp), gather(paths.d, lanes))
     entry = ps.entry_of_light_prim[lp]
     dist = lt[lanes] if travelled is None else lt[lanes] + travelled[lanes]
-    pdf = ps.lights.triangles.pdf(entry, gather(paths.prev_p, lanes), dist, cos_l)
+    ok = solid_angle_ok(bounce_of(paths, lanes) - 1)  # the vertex the ray left
+    pdf = ps.lights.triangles.pdf(entry, gather(paths.prev_p, lanes), dist, cos_l, ok)
     # One-sided: light leaves the right-hand normal's side only. Blender lights are hidden from
     # camera rays unless visible_camera is on.
     visible = (cos_l > 0) & (~camera[lanes] | ps.light_camera_visible[lp])
@@ -358,7 +359,8 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
     lanes = si.lane[sel]
     cos_o = dot(gather(si.ng, sel), gather(si.wo, sel))
     dist = si.t[sel] if travelled is None else si.t[sel] + travelled[lanes]
-    pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), dist, cos_o)
+    ok = solid_angle_ok(bounce_of(paths, lanes) - 1)  # the vertex the ray left
+    pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), dist, cos_o, ok)
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
     le = gather(ps.emission, si.mat[sel])
     if ps.textures is not None and si.b1 is not None:
@@ -416,7 +418,8 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
     set_id = samples.bounce_set(si.depth, samples.LIGHT)
     bits = ps.sampler.draw_bits(si.seed, si.rev, set_id, 2 if lights.single_entry else 3)
     pick = None if lights.single_entry else lights.pick_uniform(bits[samples.LIGHT_PICK])
-    ls = lights.sample(si.p, unit_f32(bits[samples.LIGHT_POINT]), pick)
+    ok = solid_angle_ok(bounce_of(si, ALL))
+    ls = lights.sample(si.p, unit_f32(bits[samples.LIGHT_POINT]), pick, ok)
     f = np.zeros((3, si.size))
     pdf_bsdf = np.zeros(si.size, F32)
     for bsdf, sel in bsdf_layer.by_kind(ps.kinds_present, si, shading):

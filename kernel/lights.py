@@ -48,6 +48,20 @@ MIN_SPHERICAL_AREA, MAX_SPHERICAL_AREA = 1e-2, 6.22
 # relMSE -30% at +45% CPU for 1, 4 or 16 (equal efficiency); NEE alone 5x more efficient.
 SPHERICAL_NEARNESS = 4.0
 DISTANT = 1e30  # shadow-ray length for lights at infinity
+# Solid-angle sampling only at vertices after at most this many scatters (None: at all): deeper
+# vertices carry less of the pixel, and the cheaper area sampling serves them about as well.
+# Measured at 256 px, 16 spp, MIS, one thread, CPU s x relMSE against Cycles references (lower
+# is better; unlimited -> 1): large-light Cornell box 5.17 -> 5.11 (relMSE +5%, CPU -6%), small
+# lights 171 -> 162 (relMSE the same), closed emissive room 4.76 -> 3.64 (relMSE +1%, CPU -24%).
+SOLID_ANGLE_MAX_BOUNCE: int | None = 1
+
+
+def solid_angle_ok(scatters: np.ndarray) -> np.ndarray | None:
+    """(N,) bool: may the vertices after these many scatters sample triangles by solid angle
+    (None: all may)."""
+    if SOLID_ANGLE_MAX_BOUNCE is None:
+        return None
+    return scatters <= SOLID_ANGLE_MAX_BOUNCE
 
 
 def channel_sum(rgb: np.ndarray) -> np.ndarray:
@@ -160,10 +174,15 @@ class TriangleEmitters:
         radiance[:, lanes] *= colour
         return radiance
 
-    def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray):
+    def sample(self, out: LightSample, sel, p: np.ndarray, idx: np.ndarray, u: np.ndarray,
+               solid_angle_ok: np.ndarray | None = None):  # fmt: skip
+        """Light samples of lanes `sel` (solid_angle_ok: (N,) bool, the lanes that may sample
+        by solid angle; None: all)."""
         g = gather(self.table, idx)
         p0, ng = g[self.P0], g[self.NG]
-        spherical, sph = self._spherical(p, p0, g[self.E1], g[self.E2], ng, g[self.EDGE2])
+        spherical, sph = self._spherical(
+            p, p0, g[self.E1], g[self.E2], ng, g[self.EDGE2], solid_angle_ok
+        )
         every = sph is not None and sph[0] is ALL and bool(spherical.all())
         if every:  # all by solid angle (a large light in a small room): no area samples
             wi, dist, omega = self._spherical_samples(p, p0, ng, u, sph[1])
@@ -218,20 +237,23 @@ class TriangleEmitters:
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:
         return gather(self.pmf32, idx)
 
-    def _spherical(self, p, p0, e1, e2, ng, edge2):
+    def _spherical(self, p, p0, e1, e2, ng, edge2, solid_angle_ok=None):
         """Which lanes sample their triangle by solid angle, (N,) bool, and the spherical
         triangles of the lanes considered: (lanes, (a, b, c, omega)), or None. As Cycles
         (light/triangle.h, triangle_light_sample), a triangle is considered only where it is
         large for its distance (longest edge^2 > SPHERICAL_NEARNESS x distance to its plane^2):
         farther away 1/d^2 hardly varies over it, and area sampling is as good at a third of
         the cost; it is used where its solid angle lies in [MIN, MAX]_SPHERICAL_AREA. When
-        most lanes are near, all are computed (cheaper than gathering the near ones)."""
+        most lanes are near, all are computed (cheaper than gathering the near ones). Lanes
+        not solid_angle_ok (an (N,) bool, or None for all) sample by area."""
         n = p.shape[1]
         spherical = np.zeros(n, bool)
         if not self.solid_angle:
             return spherical, None
         plane = dot(p - p0, ng)
         near = edge2 > SPHERICAL_NEARNESS * plane * plane
+        if solid_angle_ok is not None:
+            near &= solid_angle_ok
         count = int(np.count_nonzero(near))
         if count == 0:
             return spherical, None
@@ -244,17 +266,20 @@ class TriangleEmitters:
         )
         return spherical, (lanes, sph)
 
-    def pdf(self, idx: np.ndarray, p_from: np.ndarray, dist: np.ndarray, cos_l: np.ndarray):
+    def pdf(self, idx: np.ndarray, p_from: np.ndarray, dist: np.ndarray, cos_l: np.ndarray,
+            solid_angle_ok: np.ndarray | None = None):  # fmt: skip
         """(N,) NEE pdf of reaching emitter `idx` from p_from at distance `dist` with cosine
-        cos_l at the light: the sampler's own decision, from the same stored numbers."""
+        cos_l at the light: the sampler's own decision, from the same stored numbers (and the
+        same solid_angle_ok as `sample`'s)."""
         g = gather(self.table, idx)
         pmf = self.pmf_of(idx)
         denom = np.abs(cos_l) * g[self.AREA]
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             pdf = np.where(denom > 0, pmf * dist * dist / denom, np.inf)
             spherical, sph = self._spherical(
-                p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG], g[self.EDGE2]
-            )
+                p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG], g[self.EDGE2],
+                solid_angle_ok,
+            )  # fmt: skip
             if sph is not None:
                 lanes, (_, _, _, om) = sph
                 pdf[lanes] = np.where(spherical[lanes], select(pmf, lanes) / om, pdf[lanes])
@@ -544,9 +569,11 @@ class LightSampler:
         (with 1e6 lights, 24 bits would quantise each light's acceptance to 6%)."""
         return unit_f32(bits) if self.pmf.size <= 4096 else unit_f64(bits)
 
-    def sample(self, p: np.ndarray, u: np.ndarray, u_pick: np.ndarray | None) -> LightSample:
+    def sample(self, p: np.ndarray, u: np.ndarray, u_pick: np.ndarray | None,
+               solid_angle_ok: np.ndarray | None = None) -> LightSample:  # fmt: skip
         """One light sample for each (3, N) shading point: u (2, N) for the point on the light,
-        u_pick (N,) for the choice of light (None when the scene has one light)."""
+        u_pick (N,) for the choice of light (None when the scene has one light);
+        solid_angle_ok: the points where triangles may be sampled by solid angle (None: all)."""
         n = p.shape[1]
         out = LightSample.empty(n)
         if u_pick is None:
@@ -555,13 +582,20 @@ class LightSampler:
             entry = self.table.sample(u_pick)
         if len(self.kinds_present) == 1:
             # One kind of light (the common case): no partition, no gather of the inputs.
-            kind = self.by_kind[self.kinds_present[0]]
-            kind.sample(out, slice(None), p, gather(self.local, entry), u)
+            k = self.kinds_present[0]
+            self._sample_kind(k, out, ALL, p, gather(self.local, entry), u, solid_angle_ok)
             return out
         kinds = gather(self.kind, entry)
         for k in self.kinds_present:
             sel = np.flatnonzero(kinds == k)
             if sel.size:
                 idx = gather(self.local, entry[sel])
-                self.by_kind[k].sample(out, sel, p[:, sel], idx, u[:, sel])
+                ok = None if solid_angle_ok is None else solid_angle_ok[sel]
+                self._sample_kind(k, out, sel, p[:, sel], idx, u[:, sel], ok)
         return out
+
+    def _sample_kind(self, k, out, sel, p, idx, u, solid_angle_ok) -> None:
+        if k == KIND_TRIANGLE:
+            self.triangles.sample(out, sel, p, idx, u, solid_angle_ok)
+        else:
+            self.by_kind[k].sample(out, sel, p, idx, u)

@@ -122,6 +122,36 @@ def test_triangle_sample_pdf_equals_lookup_pdf(prepared: PreparedScene) -> None:
     assert np.unique(idx).size == lights.triangles.size
 
 
+def test_lanes_kept_to_area_sampling_have_the_area_pdf_in_sample_and_lookup(
+    prepared: PreparedScene,
+) -> None:
+    """Deep vertices (lights.SOLID_ANGLE_MAX_BOUNCE) sample triangles by area: with half the
+    lanes not solid_angle_ok, sample and lookup still agree lane by lane, those lanes' pdf is
+    the area pdf pmf d^2 / (|cos_l| A), and the other lanes' samples are unchanged."""
+    lights = prepared.lights
+    rng = np.random.default_rng(5)
+    p = receiver_points(prepared, N, 5)
+    u_pick, u = rng.random(N), rng.random((2, N)).astype(np.float32)
+    ok = rng.random(N) < 0.5
+    ls = lights.sample(p, u, u_pick, ok)
+    free = lights.sample(p, u, u_pick)
+    entry = lights.table.sample(u_pick)
+    is_tri = (lights.kind[entry] == KIND_TRIANGLE) & ls.valid
+    idx = lights.local[entry[is_tri]]
+    tri = lights.triangles
+    cos_l = -dot(ls.wi[:, is_tri], gather(tri.table[TriangleEmitters.NG], idx))
+    lookup = tri.pdf(idx, p[:, is_tri], ls.dist[is_tri], cos_l, ok[is_tri])
+    np.testing.assert_allclose(lookup, ls.pdf[is_tri], rtol=ULP_RTOL, atol=0)
+    area = tri.pmf32[idx] * ls.dist[is_tri] ** 2 / (np.abs(cos_l) * tri.area[idx])
+    kept = ~ok[is_tri]
+    np.testing.assert_allclose(ls.pdf[is_tri][kept], area[kept], rtol=1e-5)
+    mine = ok & free.valid
+    np.testing.assert_array_equal(ls.wi[:, mine], free.wi[:, mine])
+    if prepared.settings.light_sampling == "solid_angle":  # the case is exercised
+        by_angle = np.abs(free.pdf[is_tri] / area - 1) > 1e-3
+        assert (by_angle & kept).sum() > 100 and (by_angle & ~kept).sum() > 100
+
+
 def test_triangle_pdf_through_the_integrator_path(prepared: PreparedScene) -> None:
     """The integrator's lookup: a BSDF ray along wi from the spawned origin finds the sampled
     emitter (main BVH for mesh emitters, light BVH for area lights) and evaluates its pdf at
