@@ -9,7 +9,9 @@ engine that writes Combined in tiles of 2048 px (Cycles' default tile size) thro
 begin_result / end_result from a buffer it allocated before the peak was reset: Blender's own
 share, its RenderResult, which every engine pays. Ember and Cycles run with 1 sample, max
 bounces 1 (memory does not depend on them; time does), 2 render threads, no denoising, no
-adaptive sampling (benchmarks/cycles_compare.py's settings). Ember's rows also give the memory
+adaptive sampling (benchmarks/cycles_compare.py's settings). Where Ember traces in worker
+processes, their whole peak RSS (interpreter included) is added to its figure. Ember's rows
+also give the memory
 engine/memory.py estimates for that render. Last, the peak memory of tracing one batch of
 65536 paths in the kernel (integrator.trace_batch, 1080p Cornell box, 8 bounces), per path:
 what engine/memory.py's BATCH_BYTES_PER_PATH rests on.
@@ -108,10 +110,27 @@ def render_child(engine: str, width: int, height: int, threads: int) -> dict:
             scene.render.engine = null
     grown, seconds = peak_growth(bpy.ops.render.render)
     row = {"engine": engine, "width": width, "height": height, "seconds": seconds}
+    if engine == "EMBER":  # and the worker processes it traced in: their whole peak
+        workers = worker_peaks()
+        row.update(workers=len(workers), workers_peak_mb=sum(workers) / 2**20)
+        grown += sum(workers)
     row.update(peak_growth_mb=grown / 2**20, bytes_per_pixel=grown / (width * height))
     if engine == "EMBER":
         row["estimate_bytes_per_pixel"] = ember_estimate(scene) / (width * height)
     return row
+
+
+def worker_peaks() -> list[int]:
+    """Peak RSS (bytes) of each of Ember's worker processes, idle after the render."""
+    from ember.kernel import workers
+
+    peaks = []
+    for pool in workers._IDLE:
+        for proc in pool.procs:
+            with open(f"/proc/{proc.pid}/status") as f:
+                hwm = next(line for line in f if line.startswith("VmHWM:"))
+            peaks.append(int(hwm.split()[1]) * 1024)
+    return peaks
 
 
 def ember_estimate(scene) -> float:
@@ -159,6 +178,8 @@ def cell(r: dict | None) -> str:
     if r is None:
         return "-"
     text = f"**{r['bytes_per_pixel']:.0f}** ({r['peak_growth_mb'] * 2**20 / 1e9:.2f} GB"
+    if r.get("workers"):
+        text += f" with {r['workers']} worker processes' {r['workers_peak_mb'] / 1e3:.2f} GB"
     if "estimate_bytes_per_pixel" in r:
         text += f", estimate {r['estimate_bytes_per_pixel']:.0f}"
     return text + f", {r['seconds']:.0f} s)"

@@ -25,6 +25,9 @@ from ..kernel.render import PILOT_HALF_LAYOUT, film_layout
 # 1080p Cornell box (benchmarks/memory.py: peak RSS growth around integrator.trace_batch, its
 # arrays and its lane pool; 187 at 1 bounce); doubled, as the integrator's layout may change.
 BATCH_BYTES_PER_PATH = 384
+# A worker process's own interpreter, numpy, Embree and scene (when batches trace in worker
+# processes): measured 60 MB each at 1080p (benchmarks/memory.py); rounded up.
+WORKER_PROCESS_BYTES = 64e6
 GB = 1e9
 
 
@@ -38,10 +41,11 @@ class MemoryEstimate:
     film: float  # Ember's film of the largest tile (and the adaptive pilot's half)
     buffers: float  # the tile's pass buffers
     batches: float  # the batches in flight
+    workers: float = 0.0  # worker processes beyond their batches
 
     @property
     def total(self) -> float:
-        return self.blender + self.film + self.buffers + self.batches
+        return self.blender + self.film + self.buffers + self.batches + self.workers
 
 
 def estimate(tiled: TiledRender, settings: RenderSettings, channels: int) -> MemoryEstimate:
@@ -54,7 +58,9 @@ def estimate(tiled: TiledRender, settings: RenderSettings, channels: int) -> Mem
         film += PILOT_HALF_LAYOUT.bytes_per_pixel(tile_h, tile_w) * tile
     batches = (settings.threads + 1) * settings.batch_size * BATCH_BYTES_PER_PATH
     blender = 4.0 * channels * (tiled.pixels + tile)
-    return MemoryEstimate(blender, film, 4.0 * channels * tile, batches)
+    processes = settings.threads >= 2 and settings.workers != "threads"
+    workers = settings.threads * WORKER_PROCESS_BYTES if processes else 0.0
+    return MemoryEstimate(blender, film, 4.0 * channels * tile, batches, workers)
 
 
 def available_bytes() -> float | None:
