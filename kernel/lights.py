@@ -248,7 +248,7 @@ class TriangleEmitters:
         not solid_angle_ok (an (N,) bool, or None for all) sample by area."""
         n = p.shape[1]
         spherical = np.zeros(n, bool)
-        if not self.solid_angle:
+        if not self.solid_angle or (solid_angle_ok is not None and not solid_angle_ok.any()):
             return spherical, None
         plane = dot(p - p0, ng)
         near = edge2 > SPHERICAL_NEARNESS * plane * plane
