@@ -101,15 +101,18 @@ class WorkerProcesses:
         finally:
             server.close()
         self.idle_since = time.monotonic()
+        self.sources = kernel_sources()
 
     @property
     def count(self) -> int:
         return len(self.procs)
 
     def reusable(self, count: int) -> bool:
-        """Alive, this many, and idle for well under the workers' own timeout."""
+        """Alive, this many, idle for well under the workers' own timeout, and running the
+        kernel as it is on disk (an updated add-on gets new workers)."""
         fresh = time.monotonic() - self.idle_since < REUSE_SECONDS
-        return fresh and self.count == count and all(p.poll() is None for p in self.procs)
+        alive = all(p.poll() is None for p in self.procs)
+        return fresh and alive and self.count == count and self.sources == kernel_sources()
 
     def stop(self) -> None:
         """Ask the workers to leave, and wait for them."""
@@ -131,6 +134,15 @@ class WorkerProcesses:
             proc.wait()
         for conn in self.conns:
             conn.close()
+
+
+def kernel_sources() -> tuple:
+    """What identifies the kernel a worker imports: its files' names, sizes and times."""
+    return tuple(
+        (p.name, st.st_size, st.st_mtime_ns)
+        for p in sorted(KERNEL_DIR.iterdir())
+        if p.suffix in (".py", ".npz") and (st := p.stat())
+    )
 
 
 IDLE_SECONDS = 600.0  # a worker with no message for this long leaves

@@ -132,3 +132,19 @@ def test_large_arrays_reach_the_workers_as_shared_files(scene, monkeypatch) -> N
     np.testing.assert_array_equal(by_processes.sum, by_threads.sum)
     folder = made[-1]
     assert folder is not None and not os.path.exists(folder)
+
+
+def test_workers_of_a_changed_kernel_are_not_reused(scene, monkeypatch) -> None:
+    from ember.kernel import workers
+
+    settings = RenderSettings(samples=2, threads=2, batch_size=1000, workers="processes")
+    first = Renderer(scene, settings)
+    for _ in first.passes():
+        pass
+    before = [p.pid for p in first._pool.procs]
+    monkeypatch.setattr(workers, "kernel_sources", lambda: ("an updated add-on",))
+    second = Renderer(scene, settings)
+    for _ in second.passes():
+        pass
+    assert not {p.pid for p in second._pool.procs} & set(before)
+    assert all(p.poll() is not None for p in first._pool.procs)  # the old ones were stopped
