@@ -7,7 +7,8 @@ Each scene is a kernel procedural scene (kernel/scenes.py) saved as a .blend by
 examples/cornell_box.build_kernel_scene, so both engines render exactly the same geometry,
 materials (Diffuse BSDF and Emission) and camera. Both render through bpy.ops.render.render to
 32-bit linear EXR, timed as the wall time of that call (scene sync, BVH build and writing
-included for both), after one untimed warm-up render each. Settings are unbiased and equal:
+included for both), after one untimed warm-up render each, in turns (so a load on the machine
+falls on both alike). Settings are unbiased and equal:
 Cycles on the CPU with adaptive sampling, denoising, clamping and the light threshold off, box
 filter 1 px, every bounce limit = --bounces, light tree on and off (the better one is compared);
 Ember with its defaults (MIS, Sobol, Russian roulette). Threads: --threads for both.
@@ -97,19 +98,38 @@ def cycles_reference(name: str, blend: Path, args, work: Path) -> Reference:
     return ref
 
 
-def timed_renders(engine: str, blend: Path, args, work: Path, ref: Reference, **kw) -> dict:
-    """Warm-up, then args.repeats timed renders at args.spp (seeds differ); the mean relMSE
-    and the fastest time (the machine is shared: the minimum is the least disturbed)."""
-    configure = configure_cycles if engine == "cycles" else configure_ember
-    scene = open_blend(blend)
-    configure(scene, 1, 0, args.threads, args.bounces, **kw)
-    render_exr(scene, work / f"warmup_{engine}")
-    runs = []
-    for k in range(args.repeats):
+# The renderers compared: (name, engine, configure's keywords).
+CONTENDERS = (
+    ("cycles_tree", "cycles", {"light_tree": True}),
+    ("cycles_no_tree", "cycles", {"light_tree": False}),
+    ("ember", "ember", {}),
+)
+
+
+def timed_renders(blend: Path, args, work: Path, ref: Reference) -> dict:
+    """Per contender: a warm-up, then args.repeats timed renders at args.spp (seeds differ),
+    taken in turns (Cycles, Cycles, Ember, Cycles, ...) so that a load on the shared machine
+    falls on all of them alike; the mean relMSE and the fastest time of each (the least
+    disturbed)."""
+    for name, engine, kw in CONTENDERS:
         scene = open_blend(blend)
-        configure(scene, args.spp, 17 + k, args.threads, args.bounces, **kw)
-        img, seconds, cpu = render_exr(scene, work / f"{engine}_{k}")
-        runs.append((seconds, cpu, relative_mse(img, ref)))
+        configure(engine)(scene, 1, 0, args.threads, args.bounces, **kw)
+        render_exr(scene, work / f"warmup_{name}")
+    runs: dict[str, list] = {name: [] for name, _, _ in CONTENDERS}
+    for k in range(args.repeats):
+        for name, engine, kw in CONTENDERS:
+            scene = open_blend(blend)
+            configure(engine)(scene, args.spp, 17 + k, args.threads, args.bounces, **kw)
+            img, seconds, cpu = render_exr(scene, work / f"{name}_{k}")
+            runs[name].append((seconds, cpu, relative_mse(img, ref)))
+    return {name: summary(r) for name, r in runs.items()}
+
+
+def configure(engine: str):
+    return configure_cycles if engine == "cycles" else configure_ember
+
+
+def summary(runs: list) -> dict:
     seconds, cpu, rel = (np.array(x) for x in zip(*runs, strict=True))
     return {
         "seconds": float(seconds.min()),
@@ -156,9 +176,7 @@ def run_scene(name: str, args, work: Path) -> dict:
     blend = save_blend(name, args.resolution, work / f"{name}.blend")
     ref = cycles_reference(name, blend, args, work)
     out = {"reference_spp": ref.spp, "reference_seconds": ref.seconds}
-    out["cycles_tree"] = timed_renders("cycles", blend, args, work, ref, light_tree=True)
-    out["cycles_no_tree"] = timed_renders("cycles", blend, args, work, ref, light_tree=False)
-    out["ember"] = timed_renders("ember", blend, args, work, ref)
+    out.update(timed_renders(blend, args, work, ref))
     best = min(out["cycles_tree"]["work"], out["cycles_no_tree"]["work"])
     out["time_to_equal_error_ratio"] = out["ember"]["work"] / best
     cycles_best = min(("cycles_tree", "cycles_no_tree"), key=lambda k: out[k]["work"])
@@ -216,9 +234,10 @@ def write_report(results: dict, args, out: Path) -> None:
             f"{b['seconds']:.2f} s, {b['rel_rmse']:.4f} |"
         )
     lines += cores_section(results.get("cores"))
+    before, after = results["load"]
     lines += [
         "",
-        f"Load average before and after the run: {results['load'][0]}, {results['load'][1]} "
+        f"Load average before and after the run: {before:.2f}, {after:.2f} "
         "(a shared machine: other work slows either engine). Ember traces in worker processes "
         "(two threads of one process trace barely faster than one: the Python between numpy "
         "calls holds the GIL); the first render of a session starts them (about 0.25 s), the "
@@ -278,7 +297,7 @@ def parse_args(argv):
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--bounces", type=int, default=64)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--reference-spp", type=int, default=4096)
     ap.add_argument("--reference-parts", type=int, default=8)
     ap.add_argument("--kernel-spp", type=int, default=16)
