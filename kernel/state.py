@@ -20,8 +20,15 @@ from .vec import F32, gather
 
 
 def _take(arrays, index):
-    """Each array's lanes `index` (the last axis), in order (None stays None)."""
-    return [None if a is None else gather(a, index) for a in arrays]
+    """Each array's lanes `index` (the last axis), in order (None stays None; an array that
+    appears twice, as ns is ng on flat-shaded meshes, is gathered once)."""
+    taken: dict[int, np.ndarray] = {}
+    out = []
+    for a in arrays:
+        if a is not None and id(a) not in taken:
+            taken[id(a)] = gather(a, index)
+        out.append(None if a is None else taken[id(a)])
+    return out
 
 
 # Bounce counters, packed in one int64 per path: 12 bits each for Cycles' five counters
