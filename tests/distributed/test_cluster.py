@@ -91,10 +91,10 @@ def test_materials_on_the_cluster_equal_the_one_process_render(cluster) -> None:
 
 
 def test_adaptive_sampling_across_workers_equals_the_one_process_render(cluster) -> None:
-    scene = scenes.cornell_box("large", 20)  # 3 rounds, 16 to 45 samples a pixel
+    scene = scenes.cornell_box("large", 20)  # 3 rounds, 16 to 98 samples a pixel
     # Eight diffuse bounces: with Cycles' default of 4 the box is less noisy, done in 2 rounds.
     settings = RenderSettings(
-        samples=256, noise_target=0.1, seed=2, max_bounces=8, diffuse_bounces=8
+        samples=256, noise_target=0.08, seed=2, max_bounces=8, diffuse_bounces=8
     )
     film = traced(ClusterRenderer(cluster, scene, settings))
     reference = render(scene, settings)
