@@ -35,7 +35,11 @@ EXTENSIONS = ("repeat", "extend", "clip", "mirror")
 HALF_MAX = 65504.0  # largest finite float16
 FLOAT32_MAX = np.float32(np.finfo(np.float32).max)
 HALF_ABOVE_TEXELS = 1 << 22  # images larger than 2048 x 2048 are stored as float16
-STRIP_ROWS = 256  # rows cell_weights filters at once
+HALF_MAX_BITS = 0x7BFF  # HALF_MAX's bit pattern; 0x7C00 is infinity (IEEE 754 binary16)
+FLOAT32_INF_BITS = 0x7F800000
+STRIP_ROWS = 16  # rows cell_weights filters at once: 0.8 MB of an 8K float16 image, in cache
+BAND_COLUMNS = 128  # columns of those rows it then filters at once (2 MB for 8K)
+CLEAN_ROWS = 32  # rows clean_texels converts at once: 4 MB of an 8K image's RGBA, in cache
 _CELL_KERNELS = {
     "closest": np.array([1.0]),
     "linear": np.array([1.0, 6.0, 1.0]) / 8.0,
@@ -118,32 +122,61 @@ def clean_texels(pixels: np.ndarray, encode=None) -> np.ndarray:
 
 
 def _clean_into(out: np.ndarray, pixels: np.ndarray, encode) -> np.ndarray | None:
-    """clean_texels into `out`; None if `out` is float16 and a value exceeds its range. Strips
-    are cleaned on every core at once (numpy releases Python's lock in these loops)."""
-    starts = range(0, pixels.shape[0], STRIP_ROWS)
-    if len(starts) == 1:
-        return out if _clean_strip(out, pixels, encode, 0) else None
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        fits = list(pool.map(lambda r0: _clean_strip(out, pixels, encode, r0), starts))
+    """clean_texels into `out`; None if `out` is float16 and a value exceeds its range."""
+    starts = range(0, pixels.shape[0], CLEAN_ROWS)
+    fits = over_strips(lambda r0: _clean_strip(out, pixels, encode, r0), starts)
     return out if all(fits) else None
 
 
 def _clean_strip(out: np.ndarray, pixels: np.ndarray, encode, r0: int) -> bool:
-    """Clean rows [r0, r0 + STRIP_ROWS) into `out`; False if they do not fit its type."""
-    strip = pixels[r0 : r0 + STRIP_ROWS]
-    rgb = strip[..., :3] if pixels.shape[2] >= 3 else np.repeat(strip[..., :1], 3, axis=2)
-    rgb = np.fmax(rgb, np.float32(0.0), dtype=np.float32)  # NaN and negatives -> 0
-    limit = HALF_MAX if out.dtype == np.float16 else FLOAT32_MAX
-    if (rgb > limit).any():  # one test for the rare cases: infinities, or beyond float16
-        rgb[rgb > FLOAT32_MAX] = 0.0
-        if out.dtype == np.float16 and (rgb > HALF_MAX).any():
-            return False
+    """Clean rows [r0, r0 + CLEAN_ROWS) into `out`; False if they do not fit its type."""
+    strip = pixels[r0 : r0 + CLEAN_ROWS]
+    if pixels.shape[2] >= 3:
+        rgb = strip[..., :3]
+    else:
+        rgb = np.broadcast_to(strip[..., :1], (*strip.shape[:2], 3))
+    dst = out[r0 : r0 + CLEAN_ROWS]
+    # NaN and negatives -> 0, rounded straight into the stored type: numpy converts in small
+    # buffers, so no float32 strip is written and read again. A value beyond float16 becomes
+    # infinity here, which _may_not_fit sees.
+    with np.errstate(over="ignore"):
+        np.fmax(rgb, np.float32(0.0), out=dst, dtype=np.float32)
+    if _may_not_fit(dst) and not _clean_exactly(dst, rgb):
+        return False
     if encode is not None:
         # Encoded from the stored precision: for float16 that is a table lookup (encode
         # functions take float16 that way), and the result rounds to the same texels.
-        rgb = encode(rgb.astype(out.dtype))
-    out[r0 : r0 + STRIP_ROWS] = rgb
+        dst[...] = encode(dst)
     return True
+
+
+def _may_not_fit(dst: np.ndarray) -> bool:
+    """Whether the cleaned `dst` holds an infinity or, as float16, its largest finite value
+    (float32 values up to 65520 round to it): one integer reduction over the bits, as values
+    are non-negative here (-0.0 is a negative integer)."""
+    if dst.dtype == np.float16:
+        return bool(dst.view(np.int16).max() >= HALF_MAX_BITS)
+    return bool(dst.view(np.int32).max() >= FLOAT32_INF_BITS)
+
+
+def _clean_exactly(dst: np.ndarray, rgb: np.ndarray) -> bool:
+    """The rare strip again through a float32 copy: infinities -> 0; False if a finite value
+    exceeds float16's range (the image is then stored as float32)."""
+    full = np.fmax(rgb, np.float32(0.0), dtype=np.float32)
+    full[full > FLOAT32_MAX] = 0.0
+    if dst.dtype == np.float16 and (full > HALF_MAX).any():
+        return False
+    dst[...] = full
+    return True
+
+
+def over_strips(fn, starts) -> list:
+    """[fn(start) for start in starts], on every core at once when there is more than one
+    start (numpy releases Python's lock in its loops)."""
+    if len(starts) <= 1:
+        return [fn(start) for start in starts]
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        return list(pool.map(fn, starts))
 
 
 def lookup(
@@ -230,16 +263,23 @@ def cell_weights(
         raise ValueError(f"cell_weights: factor {factor} does not divide {h} x {w}")
     kernel = _CELL_KERNELS[interpolation]
     weights = np.ones(c) if channel_weights is None else np.asarray(channel_weights, np.float64)
+    weights = weights.astype(np.float32)
     rows = np.empty((h, w // factor), np.float32)
-    for r0 in range(0, h, STRIP_ROWS):
+
+    def filter_rows(r0: int) -> None:
         strip = image[r0 : r0 + STRIP_ROWS]
         strip = strip if decode is None else decode(strip)
-        channel_sum = strip.astype(np.float32, copy=False) @ weights.astype(np.float32)
+        channel_sum = strip.astype(np.float32, copy=False) @ weights
         rows[r0 : r0 + STRIP_ROWS] = _filtered_block_sums(channel_sum, kernel, factor, 1, extension)
+
     cells = np.empty((h // factor, w // factor), np.float64)
-    for c0 in range(0, w // factor, STRIP_ROWS):
-        band = rows[:, c0 : c0 + STRIP_ROWS]
-        cells[:, c0 : c0 + STRIP_ROWS] = _filtered_block_sums(band, kernel, factor, 0, extension)
+
+    def filter_columns(c0: int) -> None:
+        band = rows[:, c0 : c0 + BAND_COLUMNS]
+        cells[:, c0 : c0 + BAND_COLUMNS] = _filtered_block_sums(band, kernel, factor, 0, extension)
+
+    over_strips(filter_rows, range(0, h, STRIP_ROWS))
+    over_strips(filter_columns, range(0, w // factor, BAND_COLUMNS))
     return cells
 
 
@@ -249,19 +289,32 @@ def _filtered_block_sums(
     """Sums over consecutive blocks of `factor` samples along `axis` (0 or 1) of the 2D `a`
     convolved with the odd, centred `kernel`. Summing a block of the convolution is summing
     shifted blocks of the input, one per tap: sum_i (k * a)[i] = sum_j k_j sum_i a[i + j].
-    So no full-resolution convolution is ever formed."""
+    So no full-resolution convolution is ever formed. A shift by j + factor is the shift by j's
+    next block, so only `factor` shifts are summed (each the same additions, in the same order)."""
     reach = kernel.size // 2
     n = a.shape[axis]
+    blocks = n // factor
     padded = _pad(a, reach, axis, extension)
+    length = padded.shape[axis]
+    shifts = [
+        _block_sum(_slice(padded, r, r + (length - r) // factor * factor, axis), factor, axis)
+        for r in range(min(factor, kernel.size))
+    ]
     out = None
+    term = None
     for j, weight in enumerate(kernel):
-        shifted = padded[j : j + n] if axis == 0 else padded[:, j : j + n]
-        part = _block_sum(shifted, factor, axis)
+        q, r = divmod(j, factor)
+        part = _slice(shifts[r], q, q + blocks, axis)
         if out is None:
             out = part * a.dtype.type(weight)
+            term = np.empty_like(out)
         else:
-            out += a.dtype.type(weight) * part
+            out += np.multiply(a.dtype.type(weight), part, out=term)
     return out
+
+
+def _slice(a: np.ndarray, start: int, stop: int, axis: int) -> np.ndarray:
+    return a[start:stop] if axis == 0 else a[:, start:stop]
 
 
 def _pad(a: np.ndarray, reach: int, axis: int, extension: str) -> np.ndarray:
