@@ -29,7 +29,7 @@ from .scene import CLOSURE_HOLDOUT, CLOSURE_TRANSPARENT, MATERIAL_CLOSURES, MATE
 from .settings import RenderSettings
 from .surface import limits_for
 from .texture_nodes import SceneTextures
-from .textures import srgb_to_linear
+from .textures import image_peak, srgb_to_linear
 from .vec import F32
 
 
@@ -72,9 +72,9 @@ def radiance_scale(scene: Scene, frame: Frame) -> float:
     ]
     env = scene.environment
     if env is not None:
-        peak = float(env.image.max())
-        peak = float(srgb_to_linear(np.float32(peak))) if env.encoding == "srgb" else peak
-        values.append(env.strength * peak)
+        top = image_peak(env.image)
+        top = float(srgb_to_linear(np.float32(top))) if env.encoding == "srgb" else top
+        values.append(env.strength * top)
     peak = max((float(v.max()) for v in values if v.size), default=0.0)
     if not (np.isfinite(peak) and peak > 0):
         return 1.0

@@ -108,6 +108,15 @@ def compact(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image, dtype=dtype)
 
 
+def image_peak(image: np.ndarray) -> float:
+    """The largest value of a non-empty, non-negative image (an Environment's). float16 by its
+    bits: for non-negative IEEE floats the bit patterns sort as the values do (-0.0 is a
+    negative integer), and numpy's integer reduction is 20x faster than its float16 one."""
+    if image.dtype == np.float16:
+        return float(np.array(image.view(np.int16).max()).view(np.float16))
+    return float(image.max())
+
+
 def clean_texels(pixels: np.ndarray, encode=None) -> np.ndarray:
     """The (H, W, 3) texels of (H, W, C) pixels as stored for lookups (`compact`'s types), with
     NaN, infinities and negative values set to 0 (no light), then `encode`d (e.g.
