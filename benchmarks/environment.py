@@ -12,7 +12,15 @@ distribution (environment.EnvironmentEmitter). Time and peak RSS growth (VmHWM a
 it, as benchmarks/memory.py measures) are reported for the whole load, and for Ember's share
 alone with the image already decoded and its pixels read once by Blender (as after a look at
 it in the image editor). The file is tagged Linear Rec.709, as Blender tags float images opened
-in its UI.
+in its UI. Each figure is the fastest of --repeats fresh children (another process's work on a
+shared machine only ever adds time).
+
+What a render pays for the file, Ember beside Cycles: a 1-sample 8x8 render of a camera under
+the HDRI world, each in a fresh child (nothing decoded before the render; the file warm in the
+OS's page cache), minus the same render under the constant default Background. Cycles (CPU,
+benchmarks/cycles_compare.py's settings, 1 bounce) reads the file itself and builds its
+background importance map; Ember's render adds to the whole load above the image's peak (its
+radiance scale), the rest of the scene setup and the 64 pixels.
 
 Sampling: a diffuse plane under a sun-dominated sky (the report gives the sun's share of the
 irradiance), lit by next-event estimation only, with directions drawn by importance
@@ -63,6 +71,27 @@ def make_child(path: str, width: int) -> dict:
     return {"bytes": os.path.getsize(path)}
 
 
+def hdri_world(scene, path: str | None):
+    """Give `scene` a new world: Background(Environment Texture of the file at `path`), or the
+    default constant Background when `path` is None; the image, or None."""
+    import bpy
+
+    world = bpy.data.worlds.new("World")
+    scene.world = world
+    if path is None:
+        return None
+    image = bpy.data.images.load(path)
+    # What HDRIs are tagged as (Blender's default for float images opened in its UI). Left at
+    # the "sRGB" a script's load gives, Blender's own Image.pixels read of an 8K float image
+    # takes ~5 s instead of ~0.2 s (measured here): a Blender cost, not Ember's.
+    image.colorspace_settings.name = "Linear Rec.709"
+    nodes = world.node_tree.nodes
+    env = nodes.new("ShaderNodeTexEnvironment")
+    env.image = image
+    world.node_tree.links.new(env.outputs["Color"], nodes["Background"].inputs["Color"])
+    return image
+
+
 def load_child(path: str, preloaded: bool) -> dict:
     """Open the HDRI as a world and load it as a render does; peak growth and seconds."""
     import bpy
@@ -75,17 +104,7 @@ def load_child(path: str, preloaded: bool) -> dict:
     ember.register()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
-    image = bpy.data.images.load(path)
-    # What HDRIs are tagged as (Blender's default for float images opened in its UI). Left at
-    # the "sRGB" a script's load gives, Blender's own Image.pixels read of an 8K float image
-    # takes ~5 s instead of ~0.2 s (measured here): a Blender cost, not Ember's.
-    image.colorspace_settings.name = "Linear Rec.709"
-    world = bpy.data.worlds.new("World")
-    scene.world = world
-    nodes = world.node_tree.nodes
-    env = nodes.new("ShaderNodeTexEnvironment")
-    env.image = image
-    world.node_tree.links.new(env.outputs["Color"], nodes["Background"].inputs["Color"])
+    image = hdri_world(scene, path)
     if preloaded:
         # Blender decodes the file, and on the first read of its pixels converts them to its
         # working space (~5 s for 8K here, once): both before the measurement.
@@ -125,13 +144,67 @@ def run_child(*args: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def load_part(width: int) -> dict:
+def fastest_child(repeats: int, *args: str) -> dict:
+    """The run with the least wall time of `repeats` fresh children (a shared machine's other
+    work only ever adds time); its figures, and every run's seconds."""
+    runs = [run_child(*args) for _ in range(repeats)]
+    best = dict(min(runs, key=lambda r: r["seconds"]))
+    best["runs_seconds"] = [r["seconds"] for r in runs]
+    return best
+
+
+def load_part(width: int, repeats: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="ember-hdri-") as tmp:
         path = os.path.join(tmp, "sky.exr")
         made = run_child("make", path, str(width))
-        cold = run_child("load", path, "0")
-        warm = run_child("load", path, "1")
-    return {"width": width, "file_bytes": made["bytes"], "cold": cold, "warm": warm}
+        cold = fastest_child(repeats, "load", path, "0")
+        warm = fastest_child(repeats, "load", path, "1")
+        renders = render_part(path, repeats)
+    return {"width": width, "file_bytes": made["bytes"], "cold": cold, "warm": warm,
+            "renders": renders}  # fmt: skip
+
+
+# ---- what a render pays: Ember beside Cycles -------------------------------------------------
+RENDER_ENGINES = ("CYCLES", "EMBER")
+RENDER_SIZE = 8  # px a side: the render itself costs next to nothing beside the load
+
+
+def render_child(path: str, engine: str, with_image: bool) -> dict:
+    """One 1-sample render by `engine` of a camera under the world (the HDRI, or a constant
+    Background): seconds, CPU seconds (all threads) and peak growth of the render call."""
+    import bpy
+
+    import ember
+    from ember.benchmarks.cycles_compare import configure_cycles, configure_ember
+
+    ember.register()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    hdri_world(scene, path if with_image else None)
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    scene.render.resolution_x = scene.render.resolution_y = RENDER_SIZE
+    scene.render.resolution_percentage = 100
+    configure = configure_cycles if engine == "CYCLES" else configure_ember
+    configure(scene, 1, 0, os.cpu_count() or 1, bounces=1)
+    cpu0 = time.process_time()
+    growth, seconds = peak_growth(bpy.ops.render.render)
+    cpu = time.process_time() - cpu0
+    return {"seconds": seconds, "cpu_seconds": cpu, "peak_growth_bytes": growth}
+
+
+def render_part(path: str, repeats: int) -> dict:
+    """Per engine: the render under a constant world, under the HDRI, and the difference (what
+    loading the HDRI costs that engine's render), each render cold in a fresh process."""
+    rows = {}
+    for engine in RENDER_ENGINES:
+        constant = fastest_child(repeats, "render", path, engine, "0")
+        image = fastest_child(repeats, "render", path, engine, "1")
+        cost = {k: image[k] - constant[k]
+                for k in ("seconds", "cpu_seconds", "peak_growth_bytes")}  # fmt: skip
+        rows[engine] = {"constant": constant, "hdri": image, "hdri_cost": cost}
+    return rows
 
 
 # ---- sampling --------------------------------------------------------------------------------
@@ -221,6 +294,7 @@ def report(load: dict | None, sampling: dict | None) -> str:
             )
         lines.append(f"- file: {load['file_bytes'] / 1e6:.0f} MB of 32-bit OpenEXR")
         lines.append("")
+        lines += render_table(load["renders"])
     if sampling:
         s = sampling
         lines += [
@@ -242,12 +316,34 @@ def report(load: dict | None, sampling: dict | None) -> str:
     return "\n".join(lines)
 
 
+def render_table(renders: dict) -> list[str]:
+    lines = [
+        f"Renders of {RENDER_SIZE}x{RENDER_SIZE} px at 1 sample, each cold in a fresh process, "
+        "under a constant world and under the HDRI; the difference is what the HDRI costs the "
+        "render:",
+        "",
+        "| engine | constant world | HDRI world | the HDRI's cost | its peak growth |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for engine, row in renders.items():
+        cells = [
+            f"{r['seconds']:.2f} s ({r['cpu_seconds']:.2f} CPU s)"
+            for r in (row["constant"], row["hdri"], row["hdri_cost"])
+        ]
+        growth = row["hdri_cost"]["peak_growth_bytes"] / 1e9
+        label = "Cycles" if engine == "CYCLES" else "Ember"
+        lines.append(f"| {label} | {' | '.join(cells)} | {growth:.2f} GB |")
+    return [*lines, ""]
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--child":
         kind, *rest = argv[1:]
         if kind == "make":
             result = make_child(rest[0], int(rest[1]))
+        elif kind == "render":
+            result = render_child(rest[0], rest[1], rest[2] == "1")
         else:
             result = load_child(rest[0], rest[1] == "1")
         print(json.dumps(result))
@@ -258,9 +354,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--parts", nargs="+", choices=["load", "sampling"], default=["load", "sampling"]
     )
+    ap.add_argument("--repeats", type=int, default=3, help="fresh children per load figure")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
-    load = load_part(args.width) if "load" in args.parts else None
+    load = load_part(args.width, args.repeats) if "load" in args.parts else None
     sampling = sampling_part(args.samples, 512) if "sampling" in args.parts else None
     text = report(load, sampling)
     print(text)
