@@ -26,7 +26,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from ...kernel.textures import clean_texels, linear_to_srgb
+from ...kernel.textures import clean_texels, linear_to_srgb, over_strips
 from .report import ExportWarnings
 
 # Colour spaces whose values are used as they are (Blender 4.x / 5.x OCIO config names).
@@ -45,6 +45,7 @@ LINEAR_SPACES = {
 }
 SRGB_SPACES = {"sRGB", "sRGB 2.1"}
 CACHE_IMAGES = 4  # decoded images kept for re-exports (an 8K HDRI is 200 MB as float16)
+FAULT_CHUNK = 1 << 22  # float32 values a thread touches at once (16 MB)
 _cache: OrderedDict = OrderedDict()
 
 
@@ -102,7 +103,7 @@ def _read(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, str] 
         warnings.add(f"Image '{image.name}' has no pixels (missing file?): rendered magenta", user)
         return None
     is_float = image.is_float
-    flat = np.empty(width * height * channels, np.float32)
+    flat = _faulted_buffer(width * height * channels)
     image.pixels.foreach_get(flat)
     if not was_loaded:
         image.buffers_free()  # before cleaning: Blender's copy and ours never meet a third
@@ -113,3 +114,12 @@ def _read(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, str] 
     if space not in SRGB_SPACES:
         warnings.add(f"Image '{image.name}': colour space '{space}' is read as sRGB", user)
     return clean_texels(pixels, linear_to_srgb if is_float else None), "srgb"
+
+
+def _faulted_buffer(size: int) -> np.ndarray:
+    """(size,) float32, its pages already in memory: touched on every core, since the kernel
+    zeroes fresh pages on the thread that first writes them, and foreach_get is one thread
+    (an 8K RGBA image: 537 MB, measured 0.17 s to read into fresh pages, 0.12 s this way)."""
+    flat = np.empty(size, np.float32)
+    over_strips(lambda i: flat[i : i + FAULT_CHUNK].fill(0.0), range(0, size, FAULT_CHUNK))
+    return flat
