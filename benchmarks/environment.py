@@ -18,8 +18,9 @@ shared machine only ever adds time).
 What a render pays for the file, Ember beside Cycles: a 1-sample 8x8 render of a camera under
 the HDRI world, each in a fresh child (nothing decoded before the render; the file warm in the
 OS's page cache), minus the same render under the constant default Background. Cycles (CPU,
-benchmarks/cycles_compare.py's settings, 1 bounce) reads the file itself and builds its
-background importance map; Ember's render adds to the whole load above the image's peak (its
+benchmarks/cycles_compare.py's settings, 1 bounce) reads the file itself and, with its default
+world importance sampling, builds a map from it; with that sampling off the difference is its
+file read and texture alone. Ember's render adds to the whole load above the image's peak (its
 radiance scale), the rest of the scene setup and the 64 pixels.
 
 Sampling: a diffuse plane under a sun-dominated sky (the report gives the sun's share of the
@@ -165,13 +166,24 @@ def load_part(width: int, repeats: int) -> dict:
 
 
 # ---- what a render pays: Ember beside Cycles -------------------------------------------------
-RENDER_ENGINES = ("CYCLES", "EMBER")
+# Renderers compared: engine, and Cycles' world importance sampling (its default "AUTOMATIC"
+# builds the map from the image; "NONE" leaves reading the file alone).
+RENDERERS = {
+    "cycles": ("CYCLES", "AUTOMATIC"),
+    "cycles_no_map": ("CYCLES", "NONE"),
+    "ember": ("EMBER", None),
+}
+RENDERER_LABELS = {
+    "cycles": "Cycles",
+    "cycles_no_map": "Cycles, world importance sampling off",
+    "ember": "Ember",
+}
 RENDER_SIZE = 8  # px a side: the render itself costs next to nothing beside the load
 
 
-def render_child(path: str, engine: str, with_image: bool) -> dict:
-    """One 1-sample render by `engine` of a camera under the world (the HDRI, or a constant
-    Background): seconds, CPU seconds (all threads) and peak growth of the render call."""
+def render_child(path: str, renderer: str, with_image: bool) -> dict:
+    """One 1-sample render by `renderer` (RENDERERS) of a camera under the world (the HDRI, or
+    a constant Background): seconds, CPU seconds (all threads) and peak growth of the call."""
     import bpy
 
     import ember
@@ -186,8 +198,11 @@ def render_child(path: str, engine: str, with_image: bool) -> dict:
     scene.camera = camera
     scene.render.resolution_x = scene.render.resolution_y = RENDER_SIZE
     scene.render.resolution_percentage = 100
+    engine, world_sampling = RENDERERS[renderer]
     configure = configure_cycles if engine == "CYCLES" else configure_ember
     configure(scene, 1, 0, os.cpu_count() or 1, bounces=1)
+    if world_sampling is not None:
+        scene.world.cycles.sampling_method = world_sampling
     cpu0 = time.process_time()
     growth, seconds = peak_growth(bpy.ops.render.render)
     cpu = time.process_time() - cpu0
@@ -198,12 +213,12 @@ def render_part(path: str, repeats: int) -> dict:
     """Per engine: the render under a constant world, under the HDRI, and the difference (what
     loading the HDRI costs that engine's render), each render cold in a fresh process."""
     rows = {}
-    for engine in RENDER_ENGINES:
-        constant = fastest_child(repeats, "render", path, engine, "0")
-        image = fastest_child(repeats, "render", path, engine, "1")
+    for renderer in RENDERERS:
+        constant = fastest_child(repeats, "render", path, renderer, "0")
+        image = fastest_child(repeats, "render", path, renderer, "1")
         cost = {k: image[k] - constant[k]
                 for k in ("seconds", "cpu_seconds", "peak_growth_bytes")}  # fmt: skip
-        rows[engine] = {"constant": constant, "hdri": image, "hdri_cost": cost}
+        rows[renderer] = {"constant": constant, "hdri": image, "hdri_cost": cost}
     return rows
 
 
@@ -322,17 +337,16 @@ def render_table(renders: dict) -> list[str]:
         "under a constant world and under the HDRI; the difference is what the HDRI costs the "
         "render:",
         "",
-        "| engine | constant world | HDRI world | the HDRI's cost | its peak growth |",
+        "| renderer | constant world | HDRI world | the HDRI's cost | its peak growth |",
         "| --- | --- | --- | --- | --- |",
     ]
-    for engine, row in renders.items():
+    for renderer, row in renders.items():
         cells = [
             f"{r['seconds']:.2f} s ({r['cpu_seconds']:.2f} CPU s)"
             for r in (row["constant"], row["hdri"], row["hdri_cost"])
         ]
         growth = row["hdri_cost"]["peak_growth_bytes"] / 1e9
-        label = "Cycles" if engine == "CYCLES" else "Ember"
-        lines.append(f"| {label} | {' | '.join(cells)} | {growth:.2f} GB |")
+        lines.append(f"| {RENDERER_LABELS[renderer]} | {' | '.join(cells)} | {growth:.2f} GB |")
     return [*lines, ""]
 
 
