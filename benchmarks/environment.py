@@ -13,15 +13,16 @@ it, as benchmarks/memory.py measures) are reported for the whole load, and for E
 alone with the image already decoded and its pixels read once by Blender (as after a look at
 it in the image editor). The file is tagged Linear Rec.709, as Blender tags float images opened
 in its UI. Each figure is the fastest of --repeats fresh children (another process's work on a
-shared machine only ever adds time).
+shared machine only ever adds time), the file read through just before each, so a cold load
+times Blender's decoding, not the disk.
 
 What a render pays for the file, Ember beside Cycles: a 1-sample 8x8 render of a camera under
-the HDRI world, each in a fresh child (nothing decoded before the render; the file warm in the
-OS's page cache), minus the same render under the constant default Background. Cycles (CPU,
-benchmarks/cycles_compare.py's settings, 1 bounce) reads the file itself and, with its default
-world importance sampling, builds a map from it; with that sampling off the difference is its
-file read and texture alone. Ember's render adds to the whole load above the image's peak (its
-radiance scale), the rest of the scene setup and the 64 pixels.
+the HDRI world, each in a fresh child (nothing decoded before the render), minus the same
+render under the constant default Background. Cycles (CPU, benchmarks/cycles_compare.py's
+settings, 1 bounce) reads the file itself and, with its default world importance sampling,
+builds a map from it; with that sampling off the difference is its file read and texture alone.
+Ember's render adds to the whole load above the image's peak (its radiance scale), the rest of
+the scene setup and the 64 pixels.
 
 Sampling: a diffuse plane under a sun-dominated sky (the report gives the sun's share of the
 irradiance), lit by next-event estimation only, with directions drawn by importance
@@ -145,13 +146,25 @@ def run_child(*args: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def fastest_child(repeats: int, *args: str) -> dict:
+def fastest_child(repeats: int, kind: str, path: str, *args: str) -> dict:
     """The run with the least wall time of `repeats` fresh children (a shared machine's other
-    work only ever adds time); its figures, and every run's seconds."""
-    runs = [run_child(*args) for _ in range(repeats)]
+    work only ever adds time), the file read through first each time; its figures, and every
+    run's seconds."""
+    runs = []
+    for _ in range(repeats):
+        into_page_cache(path)
+        runs.append(run_child(kind, path, *args))
     best = dict(min(runs, key=lambda r: r["seconds"]))
     best["runs_seconds"] = [r["seconds"] for r in runs]
     return best
+
+
+def into_page_cache(path: str) -> None:
+    """Read the file once, so that a child's cold load decodes it rather than waits for the
+    disk: a machine that reclaims idle page cache would otherwise time its disk too."""
+    with open(path, "rb") as f:
+        while f.read(1 << 24):
+            pass
 
 
 def load_part(width: int, repeats: int) -> dict:
