@@ -14,7 +14,9 @@ alone with the image already decoded and its pixels read once by Blender (as aft
 it in the image editor). The file is tagged Linear Rec.709, as Blender tags float images opened
 in its UI. Each figure is the fastest of --repeats fresh children (another process's work on a
 shared machine only ever adds time), the file read through just before each, so a cold load
-times Blender's decoding, not the disk.
+times Blender's decoding, not the disk. What varies most between runs is the first touch of
+fresh memory: on the virtual machine these figures come from, filling 537 MB numpy had just
+allocated (in huge pages) took from 0.1 s to 3.9 s, and 0.2 s steadily in 4 KB pages.
 
 What a render pays for the file, Ember beside Cycles: a 1-sample 8x8 render of a camera under
 the HDRI world, each in a fresh child (nothing decoded before the render), minus the same
