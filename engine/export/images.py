@@ -117,9 +117,9 @@ def _read(image, warnings: ExportWarnings, user: str) -> tuple[np.ndarray, str] 
 
 
 def _faulted_buffer(size: int) -> np.ndarray:
-    """(size,) float32, its pages already in memory: touched on every core, since the kernel
-    zeroes fresh pages on the thread that first writes them, and foreach_get is one thread
-    (an 8K RGBA image: 537 MB, measured 0.17 s to read into fresh pages, 0.12 s this way)."""
+    """(size,) float32, its pages already in memory: touched on every core, since the operating
+    system zeroes a fresh page on the thread that first writes it, and foreach_get is one
+    thread (an 8K RGBA image: 537 MB, measured 0.17 s to read into fresh pages, 0.12 s so)."""
     flat = np.empty(size, np.float32)
     over_strips(lambda i: flat[i : i + FAULT_CHUNK].fill(0.0), range(0, size, FAULT_CHUNK))
     return flat
