@@ -111,7 +111,7 @@ def load_child(path: str, preloaded: bool) -> dict:
     image = hdri_world(scene, path)
     if preloaded:
         # Blender decodes the file, and on the first read of its pixels converts them to its
-        # working space (~5 s for 8K here, once): both before the measurement.
+        # working space (0.35-0.5 s for 8K here, once): both before the measurement.
         w, h = image.size
         throwaway = np.empty(w * h * image.channels, np.float32)
         image.pixels.foreach_get(throwaway)
