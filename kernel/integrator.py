@@ -356,18 +356,24 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
     sel = np.flatnonzero(entry >= 0)
     if sel.size == 0:
         return
-    lanes = si.lane[sel]
-    cos_o = dot(gather(si.ng, sel), gather(si.wo, sel))
-    dist = si.t[sel] if travelled is None else si.t[sel] + travelled[lanes]
+    if sel.size == si.size:
+        sel = ALL  # every hit is on an emitter (a room of emitting walls): no gathers
+    lanes = select(si.lane, sel)
+    cos_o = dot(select(si.ng, sel), select(si.wo, sel))
+    t = select(si.t, sel)
+    dist = t if travelled is None else t + travelled[lanes]
     ok = solid_angle_ok(bounce_of(paths, lanes) - 1)  # the vertex the ray left
-    pdf = ps.lights.triangles.pdf(entry[sel], gather(paths.prev_p, lanes), dist, cos_o, ok)
+    pdf = ps.lights.triangles.pdf(select(entry, sel), gather(paths.prev_p, lanes), dist, cos_o,
+                                  ok)  # fmt: skip
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
-    le = gather(ps.emission, si.mat[sel])
+    mat = select(si.mat, sel)
+    le = gather(ps.emission, mat)
     if ps.textures is not None and si.b1 is not None:
-        program = ps.emission_texture[si.mat[sel]]
+        program = ps.emission_texture[mat]
         if (program >= 0).any():
-            le = le * ps.textures.colours(program, si.prim[sel], si.b1[sel], si.b2[sel])
-    out.add(si.item[sel], gather(si.beta, sel) * le * w, bounce_of(si, sel))
+            le = le * ps.textures.colours(program, select(si.prim, sel), select(si.b1, sel),
+                                          select(si.b2, sel))  # fmt: skip
+    out.add(select(si.item, sel), select(si.beta, sel) * le * w, bounce_of(si, sel))
 
 
 def russian_roulette(ps: PreparedScene, si: SurfaceInteraction):

@@ -271,14 +271,16 @@ class TriangleEmitters:
         """(N,) NEE pdf of reaching emitter `idx` from p_from at distance `dist` with cosine
         cos_l at the light: the sampler's own decision, from the same stored numbers (and the
         same solid_angle_ok as `sample`'s)."""
-        g = gather(self.table, idx)
         pmf = self.pmf_of(idx)
-        denom = np.abs(cos_l) * g[self.AREA]
+        denom = np.abs(cos_l) * gather(self.table[self.AREA], idx)
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             pdf = np.where(denom > 0, pmf * dist * dist / denom, np.inf)
+            if not self.solid_angle or (solid_angle_ok is not None and not solid_angle_ok.any()):
+                return pdf  # area sampling only: the triangles' geometry is not read
+            g = gather(self.table[: self.NG.stop], idx)
             spherical, sph = self._spherical(
-                p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG], g[self.EDGE2],
-                solid_angle_ok,
+                p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG],
+                gather(self.table[self.EDGE2], idx), solid_angle_ok,
             )  # fmt: skip
             if sph is not None:
                 lanes, (_, _, _, om) = sph
