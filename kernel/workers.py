@@ -207,7 +207,7 @@ class ProcessBatches:
         self.idle = list(range(workers))
         self.queue: list = []
         self.lock = threading.Lock()
-        self.failed = False
+        self.failed = self.closed = False
         self.readers = [
             threading.Thread(target=self._read, args=(k,), daemon=True) for k in range(workers)
         ]
@@ -259,7 +259,11 @@ class ProcessBatches:
 
     def shutdown(self, wait: bool) -> None:
         """Stop tracing: let the batches in flight finish (wait) or end them now (killing the
-        workers). Workers left with nothing to do are kept for the next render."""
+        workers). Workers left with nothing to do are kept for the next render. Once only:
+        after it, the workers are another render's or gone."""
+        if self.closed:
+            return
+        self.closed = True
         with self.lock:
             for future, _, _ in self.queue:
                 future.cancel()

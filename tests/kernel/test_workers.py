@@ -148,3 +148,18 @@ def test_workers_of_a_changed_kernel_are_not_reused(scene, monkeypatch) -> None:
         pass
     assert not {p.pid for p in second._pool.procs} & set(before)
     assert all(p.poll() is not None for p in first._pool.procs)  # the old ones were stopped
+
+
+def test_waiting_after_a_render_leaves_its_workers_to_the_next(scene) -> None:
+    """passes() hands the workers back; a later wait_idle() (tools, tests) must not hand them
+    back again (a second release would stop them, or leave a stray reply in their socket)."""
+    settings = RenderSettings(samples=2, threads=2, batch_size=1000, workers="processes")
+    first = Renderer(scene, settings)
+    for _ in first.passes():
+        pass
+    first.wait_idle()
+    second = Renderer(scene, settings)
+    for _ in second.passes():
+        pass
+    assert [p.pid for p in second._pool.procs] == [p.pid for p in first._pool.procs]
+    assert second.film.count.min() == 2
