@@ -50,9 +50,11 @@ SPHERICAL_NEARNESS = 4.0
 DISTANT = 1e30  # shadow-ray length for lights at infinity
 # Solid-angle sampling only at vertices after at most this many scatters (None: at all): deeper
 # vertices carry less of the pixel, and the cheaper area sampling serves them about as well.
-# Measured at 256 px, 16 spp, MIS, one thread, CPU s x relMSE against Cycles references (lower
-# is better; unlimited -> 1): large-light Cornell box 5.17 -> 5.11 (relMSE +5%, CPU -6%), small
-# lights 171 -> 162 (relMSE the same), closed emissive room 4.76 -> 3.64 (relMSE +1%, CPU -24%).
+# Measured by benchmarks/light_depth.py (256 px, 16 spp, MIS, one thread; CPU s x relMSE against
+# Cycles references, lower is better; unlimited -> 1): large-light Cornell box 4.98 -> 4.94
+# (relMSE +5%, CPU -6%), small lights 166 -> 160 (relMSE the same), closed emissive room
+# 4.02 -> 3.41 (relMSE +1%, CPU -16%; area sampling everywhere would cost the large-light box
+# 20% instead).
 SOLID_ANGLE_MAX_BOUNCE: int | None = 1
 
 
