@@ -53,6 +53,7 @@ host, port = address.rsplit(":", 1)
 serve((host, int(port)), key)
 """
 START_SECONDS = 60.0  # a worker that has not connected by then failed to start
+STOP_SECONDS = 2.0  # a worker asked to stop that has not left by then is killed
 
 
 # What batches report beyond radiance and alpha, as trace_batch's arguments after the work:
@@ -115,12 +116,18 @@ class WorkerProcesses:
         return fresh and alive and self.count == count and self.sources == kernel_sources()
 
     def stop(self) -> None:
-        """Ask the workers to leave, and wait for them."""
+        """Ask the workers to leave, and wait for them (a worker that does not leave within
+        STOP_SECONDS is killed: Blender's exit never hangs on one)."""
         for conn in self.conns:
             try:
                 conn.send(("stop",))
             except OSError:
                 pass
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=STOP_SECONDS)
+            except subprocess.TimeoutExpired:
+                proc.kill()
         self._reap()
 
     def kill(self) -> None:
