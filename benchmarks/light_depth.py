@@ -21,16 +21,16 @@ from dataclasses import replace
 import numpy as np
 
 from ember.benchmarks.convergence import CACHE, Reference, relative_mse
-from ember.benchmarks.vs_cycles import SCENES
+from ember.benchmarks.vs_cycles import SCENES, cached_reference, reference_key
 from ember.kernel import Renderer, RenderSettings, lights
 
 
 def reference(name: str, res: int) -> Reference:
-    matches = sorted(CACHE.glob(f"vs_cycles_{name}_{res}px_4096spp_*"))
-    if not matches:
+    """vs_cycles' cached reference at its default settings (4096 spp in 8 parts, 64 bounces)."""
+    path = CACHE / f"{reference_key(name, res, 4096, 8, 64)}.npz"
+    if not path.exists():
         sys.exit(f"no cached Cycles reference for {name}: run benchmarks/vs_cycles.py first")
-    d = np.load(matches[-1])
-    return Reference(d["mean"], d["var"], int(d["spp"]), float(d["seconds"]))
+    return cached_reference(path)
 
 
 def measure(scene, settings: RenderSettings, ref: Reference) -> tuple[float, float]:

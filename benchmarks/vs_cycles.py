@@ -43,15 +43,10 @@ import numpy as np
 
 from ember.benchmarks.convergence import CACHE, REPO, Reference, relative_mse
 from ember.benchmarks.cycles_compare import configure_cycles, configure_ember, render_exr
-from ember.benchmarks.threads import gil_share, throughput
+from ember.benchmarks.threads import SCENES, gil_share, throughput
 from ember.examples import cornell_box
-from ember.kernel import Renderer, RenderSettings, scenes
+from ember.kernel import Renderer, RenderSettings
 
-SCENES = {
-    "cornell_large": lambda res: scenes.cornell_box("large", res),
-    "cornell_small": lambda res: scenes.cornell_box("small", res),
-    "emissive_room": lambda res: scenes.emissive_room(res),
-}
 TITLES = {
     "cornell_large": "Cornell box, ceiling-sized light",
     "cornell_small": "Cornell box, four small cube lights",
@@ -70,18 +65,27 @@ def open_blend(path: Path):
     return bpy.context.scene
 
 
+def reference_key(name: str, resolution: int, spp: int, parts: int, bounces: int) -> str:
+    """The cache name of a scene's Cycles reference (bpy's version in it)."""
+    return (
+        f"vs_cycles_{name}_{resolution}px_{spp}spp_{parts}parts_"
+        f"{bounces}bounces_bpy{bpy.app.version_string.replace(' ', '')}"
+    )
+
+
+def cached_reference(path: Path) -> Reference:
+    with np.load(path) as z:
+        return Reference(z["mean"], z["var"], int(z["spp"]), float(z["seconds"]))
+
+
 def cycles_reference(name: str, blend: Path, args, work: Path) -> Reference:
     """args.reference_spp samples in args.reference_parts renders: mean and variance of the mean."""
     parts = args.reference_parts
     spp = args.reference_spp // parts
-    key = (
-        f"vs_cycles_{name}_{args.resolution}px_{spp * parts}spp_{parts}parts_"
-        f"{args.bounces}bounces_bpy{bpy.app.version_string.replace(' ', '')}"
-    )
+    key = reference_key(name, args.resolution, spp * parts, parts, args.bounces)
     path = CACHE / f"{key}.npz"
     if path.exists():
-        with np.load(path) as z:
-            return Reference(z["mean"], z["var"], int(z["spp"]), float(z["seconds"]))
+        return cached_reference(path)
     print(f"  reference {key}: rendering {parts} x {spp} spp ...", flush=True)
     images, seconds = [], 0.0
     for k in range(parts):

@@ -239,6 +239,10 @@ class TriangleEmitters:
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:
         return gather(self.pmf32, idx)
 
+    def _may_use_solid_angle(self, solid_angle_ok: np.ndarray | None) -> bool:
+        """Can any lane sample by solid angle (else area sampling alone is done, and read)?"""
+        return self.solid_angle and (solid_angle_ok is None or bool(solid_angle_ok.any()))
+
     def _spherical(self, p, p0, e1, e2, ng, edge2, solid_angle_ok=None):
         """Which lanes sample their triangle by solid angle, (N,) bool, and the spherical
         triangles of the lanes considered: (lanes, (a, b, c, omega)), or None. As Cycles
@@ -250,7 +254,7 @@ class TriangleEmitters:
         not solid_angle_ok (an (N,) bool, or None for all) sample by area."""
         n = p.shape[1]
         spherical = np.zeros(n, bool)
-        if not self.solid_angle or (solid_angle_ok is not None and not solid_angle_ok.any()):
+        if not self._may_use_solid_angle(solid_angle_ok):
             return spherical, None
         plane = dot(p - p0, ng)
         near = edge2 > SPHERICAL_NEARNESS * plane * plane
@@ -277,7 +281,7 @@ class TriangleEmitters:
         denom = np.abs(cos_l) * gather(self.table[self.AREA], idx)
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
             pdf = np.where(denom > 0, pmf * dist * dist / denom, np.inf)
-            if not self.solid_angle or (solid_angle_ok is not None and not solid_angle_ok.any()):
+            if not self._may_use_solid_angle(solid_angle_ok):
                 return pdf  # area sampling only: the triangles' geometry is not read
             g = gather(self.table[: self.NG.stop], idx)
             spherical, sph = self._spherical(

@@ -145,11 +145,12 @@ class WorkerProcesses:
 
 def kernel_sources() -> tuple:
     """What identifies the kernel a worker imports: its files' names, sizes and times."""
-    return tuple(
-        (p.name, st.st_size, st.st_mtime_ns)
-        for p in sorted(KERNEL_DIR.iterdir())
-        if p.suffix in (".py", ".npz") and (st := p.stat())
-    )
+    files = []
+    for path in sorted(KERNEL_DIR.iterdir()):
+        if path.suffix in (".py", ".npz"):
+            st = path.stat()
+            files.append((path.name, st.st_size, st.st_mtime_ns))
+    return tuple(files)
 
 
 IDLE_SECONDS = 600.0  # a worker with no message for this long leaves
