@@ -127,6 +127,7 @@ class Film:
             self.sum_sq = np.zeros((kept.size * self.width, 3))
         else:
             self.sum_sq = None
+        self._splat_scratch: list[np.ndarray] = []  # splat's all-or-nothing copies, reused
         # Every figure a caller may read exists before the first sample: a render stopped
         # before its first batch finished reads zeros, not a KeyError.
         self.stats = {
@@ -226,7 +227,7 @@ class Film:
             increments.append((self.sum_sq, where, per_channel(radiance * radiance)))
         elif self.sum_sq is not None:
             increments.extend(self._row_moment_increment(pixel, radiance))
-        _add_all_or_nothing(increments)
+        _add_all_or_nothing(increments, self._splat_scratch)
 
     def _row_moment_increment(self, pixel: np.ndarray, radiance: np.ndarray) -> list:
         """The sum-of-squares increment of the samples that land in the kept rows."""
@@ -401,12 +402,13 @@ class _PerPixel:
         return np.stack([np.bincount(self.local, values[:, c], self.n) for c in range(3)], axis=1)
 
 
-def _add_all_or_nothing(increments: list) -> None:
+def _add_all_or_nothing(increments: list, scratch: list | None = None) -> None:
     """acc[where] += inc for each (acc, where, inc), in the accumulator's own type, all or
     nothing: under bpy a Ctrl-C raises KeyboardInterrupt between any two bytecodes, and a batch
     half added (sums without counts) biased the partial image the render keeps (measured 9
-    sigma bright; tests/integration/test_engine_cancel.py)."""
-    saved = [acc[where].copy() for acc, where, _ in increments]
+    sigma bright; tests/integration/test_engine_cancel.py). `scratch`: buffers kept between
+    calls for the entries' copies (fresh ones cost page faults: 2.7 ms of a 3.4 ms splat)."""
+    saved = [_saved(acc[where], scratch, i) for i, (acc, where, _) in enumerate(increments)]
     try:
         for acc, where, inc in increments:
             acc[where] += inc.astype(acc.dtype, copy=False)
@@ -414,6 +416,20 @@ def _add_all_or_nothing(increments: list) -> None:
         for (acc, where, _), old in zip(increments, saved, strict=True):
             acc[where] = old
         raise
+
+
+def _saved(entries: np.ndarray, scratch: list | None, i: int) -> np.ndarray:
+    """A copy of `entries`, in scratch[i] when there is a scratch list (grown as needed)."""
+    if scratch is None:
+        return entries.copy()
+    while len(scratch) <= i:
+        scratch.append(np.empty(0))
+    buf = scratch[i]
+    if buf.dtype != entries.dtype or buf.size < entries.size:
+        buf = scratch[i] = np.empty(entries.size, entries.dtype)
+    copy = buf[: entries.size].reshape(entries.shape)
+    np.copyto(copy, entries)
+    return copy
 
 
 # Rows per band of relative_rmse_estimate (32 rows of 1920 px: about 1.5 MB per temporary).

@@ -185,7 +185,7 @@ class Renderer:
             return should_stop is not None and bool(should_stop())
 
         self._stop_requested = stop_requested  # the adaptive decisions poll it too
-        feed.refill(st.threads)
+        feed.refill(pool.in_flight)
         try:
             while feed.inflight:
                 res = _wait(feed.inflight[0], stop_requested)
@@ -198,7 +198,7 @@ class Renderer:
                 self._splat(res)
                 self._update_stats(res, time.perf_counter() - t0)
                 feed.inflight.popleft()
-                feed.refill(st.threads)  # e.g. once a barrier has cleared
+                feed.refill(pool.in_flight)  # e.g. once a barrier has cleared
                 yield self.film
                 if stop_requested():
                     break
@@ -306,9 +306,9 @@ class _Feeder:
                 self.inflight.append(self.pool.submit(*nxt))
             return
 
-    def refill(self, threads: int) -> None:
-        """Submit until a batch is in flight per thread, or nothing more may be submitted."""
-        while len(self.inflight) < threads:
+    def refill(self, in_flight: int) -> None:
+        """Submit until `in_flight` batches are in flight, or nothing more may be submitted."""
+        while len(self.inflight) < in_flight:
             before = len(self.inflight)
             self.submit()
             if len(self.inflight) == before:

@@ -27,6 +27,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from multiprocessing.connection import Client, Connection, answer_challenge, deliver_challenge
 from pathlib import Path
@@ -68,6 +69,7 @@ class ThreadBatches:
     def __init__(self, prepared: PreparedScene, threads: int, track: Tracked = TRACK_ALL) -> None:
         self.prepared, self.track = prepared, track
         self.pool = ThreadPoolExecutor(threads)
+        self.in_flight = threads  # batches the renderer keeps in flight: one per thread
 
     def submit(self, pixel, sample) -> Future:
         return self.pool.submit(trace_batch, self.prepared, pixel, sample, *self.track)
@@ -190,8 +192,11 @@ def _stop_idle_workers() -> None:
 
 
 class ProcessBatches:
-    """Batches traced by worker processes, each with its own prepared scene. At most one batch
-    per worker is in flight (the renderer keeps `workers` batches in flight)."""
+    """Batches traced by worker processes, each with its own prepared scene. Up to `depth`
+    batches per worker are sent ahead (the renderer keeps `in_flight` of them in flight): with
+    the next batch already waiting in its connection, a worker goes straight on from one batch
+    to the next instead of idling while the parent receives, splats and sends (5-12% of a
+    worker's time on the Cornell box with one batch each)."""
 
     def __init__(
         self,
@@ -199,6 +204,7 @@ class ProcessBatches:
         settings: RenderSettings,
         workers: int,
         track: Tracked = TRACK_ALL,
+        depth: int = 2,
     ):
         self.track = track
         self.workers = _acquire(workers)
@@ -212,14 +218,16 @@ class ProcessBatches:
             self.workers.kill()
             self.shared.remove()
             raise
-        self.idle = list(range(workers))
-        self.queue: list = []
+        self.depth = depth
+        self.in_flight = workers * depth
+        self.queue: deque = deque()
         self.lock = threading.Lock()
         self.failed = self.closed = False
+        # Per worker, the (future, pixel, sample) it was sent, oldest (the one tracing) first.
+        self.pending: list[deque] = [deque() for _ in range(workers)]
         self.readers = [
             threading.Thread(target=self._read, args=(k,), daemon=True) for k in range(workers)
         ]
-        self.pending: dict[int, tuple] = {}  # worker -> (future, pixel, sample) it traces
         for reader in self.readers:
             reader.start()
 
@@ -231,14 +239,16 @@ class ProcessBatches:
         return future
 
     def _dispatch(self) -> None:
-        while self.idle and self.queue:
-            k = self.idle.pop()
-            future, pixel, sample = self.queue.pop(0)
+        """Send queued batches to the workers with the fewest pending, up to `depth` each."""
+        while self.queue:
+            k = min(range(len(self.pending)), key=lambda w: len(self.pending[w]))
+            if len(self.pending[k]) >= self.depth:
+                return
+            future, pixel, sample = self.queue.popleft()
             if not future.set_running_or_notify_cancel():
-                self.idle.append(k)
                 continue
-            self.pending[k] = (future, pixel, sample)
-            self.conns[k].send(("batch", pixel, sample, *self.track))
+            self.pending[k].append((future, pixel, sample))
+            self.conns[k].send(("batch", pack(pixel), pack(sample), *self.track))
 
     def _read(self, k: int) -> None:
         """Results of worker k until it acknowledges a release, or fails."""
@@ -251,18 +261,22 @@ class ProcessBatches:
             if isinstance(reply, str):  # RELEASED: the worker dropped the scene
                 return
             with self.lock:
-                future, pixel, sample = self.pending.pop(k, (None, None, None))
+                pending = self.pending[k]
+                future, pixel, sample = pending.popleft() if pending else (None, None, None)
                 if isinstance(reply, Exception):
                     self.failed = True
+                    failed_too = list(pending)
+                    pending.clear()
                 else:
-                    self.idle.append(k)
                     self._dispatch()
             if future is not None:
                 if isinstance(reply, Exception):
                     future.set_exception(reply)
                 else:
-                    future.set_result(BatchResult(pixel, sample, *reply))
+                    future.set_result(BatchResult(pixel, sample, *map(unpack, reply)))
             if isinstance(reply, Exception):
+                for later, _, _ in failed_too:  # sent after it: this worker will not answer
+                    later.set_exception(reply)
                 return
 
     def shutdown(self, wait: bool) -> None:
@@ -276,7 +290,7 @@ class ProcessBatches:
             for future, _, _ in self.queue:
                 future.cancel()
             self.queue.clear()
-            busy = bool(self.pending)
+            busy = any(self.pending)
         if (busy and not wait) or self.failed:
             self.workers.kill()
             self.shared.remove()
@@ -343,11 +357,52 @@ def _traced(prepared: PreparedScene, message):
     """A batch's result as plain fields, or the error to re-raise in the parent."""
     _, pixel, sample, *track = message
     try:
-        res = trace_batch(prepared, pixel, sample, *track)
+        res = trace_batch(prepared, unpack(pixel), unpack(sample), *track)
         # All but the work items, which the parent keeps: a fifth less to send.
-        return tuple(getattr(res, f.name) for f in dataclasses.fields(res)[2:])
+        return tuple(pack(getattr(res, f.name)) for f in dataclasses.fields(res)[2:])
     except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
         return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+# ---- batches on the wire -------------------------------------------------------------------
+_INT32_MAX = np.iinfo(np.int32).max
+
+
+# A packed array is a plain tuple (the two sides import the kernel under different names, so
+# nothing goes by class): (_PACKED, kind, first, shape, dtype, data) for a run first, first + 1,
+# ... ("run"), one value repeated ("same": a uniform batch's sample index, the alpha of paths
+# that all hit), or int64 indices sent as int32 ("int32", in data).
+_PACKED = "__ember_packed__"
+
+
+def pack(value):
+    """A batch's array in as few bytes as it exactly takes (unpack restores it bit for bit):
+    a batch of a uniform render is a run of pixels at one sample index, 1 MB as int64."""
+    if not isinstance(value, np.ndarray) or value.size < 2 or value.dtype.itemsize > 8:
+        return value
+    flat = value.reshape(-1)
+    first = flat[0]
+    if value.dtype == np.int64 and value.ndim == 1:
+        if flat[-1] - first == flat.size - 1 and (np.diff(flat) == 1).all():
+            return (_PACKED, "run", int(first), value.shape, "int64", None)
+    bits = flat.view(f"u{value.dtype.itemsize}")  # bit for bit: -0.0 is not 0.0
+    if (bits == bits[0]).all():
+        return (_PACKED, "same", first.item(), value.shape, value.dtype.str, None)
+    if value.dtype == np.int64 and 0 <= flat.min() and flat.max() <= _INT32_MAX:
+        return (_PACKED, "int32", 0, value.shape, "int64", value.astype(np.int32))
+    return value
+
+
+def unpack(value):
+    """The array `pack` made `value` from."""
+    if not (isinstance(value, tuple) and len(value) == 6 and value[0] == _PACKED):
+        return value
+    _, kind, first, shape, dtype, data = value
+    if kind == "run":
+        return np.arange(first, first + shape[0], dtype=dtype)
+    if kind == "same":
+        return np.full(shape, first, dtype)
+    return data.astype(dtype)
 
 
 # ---- large arrays, shared ------------------------------------------------------------------
@@ -454,5 +509,7 @@ def batch_executor(
         and not 0 < settings.time_limit < PROCESS_MIN_SECONDS
     )
     if processes:
-        return ProcessBatches(prepared.scene, prepared.settings, settings.threads, track)
+        # A time limit stops submitting, then waits for what is in flight: one batch each.
+        depth = 1 if settings.time_limit else 2
+        return ProcessBatches(prepared.scene, prepared.settings, settings.threads, track, depth)
     return ThreadBatches(prepared, settings.threads, track)

@@ -5,6 +5,7 @@ error, stop at once on a cancel, and leave no process behind."""
 from __future__ import annotations
 
 import os
+import pickle
 import time
 from dataclasses import replace
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 
 from ember.kernel import Renderer, RenderSettings, render, scenes
-from ember.kernel.workers import ProcessBatches, scene_from_wire, scene_to_wire
+from ember.kernel.workers import ProcessBatches, pack, scene_from_wire, scene_to_wire, unpack
 
 SIZE = 24
 
@@ -39,15 +40,65 @@ def test_processes_render_the_image_threads_render(scene) -> None:
     assert by_processes.stats["rays"] == by_threads.stats["rays"]
 
 
-def test_a_worker_that_dies_fails_its_batch_with_a_clear_error(scene) -> None:
-    pool = ProcessBatches(scene, RenderSettings(), workers=1)
+def test_a_worker_that_dies_fails_its_batches_with_a_clear_error(scene) -> None:
+    pool = ProcessBatches(scene, RenderSettings(), workers=1, depth=2)
     try:
         pool.procs[0].kill()
-        future = pool.submit(np.arange(10), np.zeros(10, np.int64))
-        with pytest.raises(RuntimeError, match="worker process ended"):
-            future.result(timeout=30)
+        # Both sent ahead to the one worker: neither may wait for an answer forever.
+        futures = [pool.submit(np.arange(10), np.full(10, s, np.int64)) for s in range(2)]
+        for future in futures:
+            with pytest.raises(RuntimeError, match="worker process ended"):
+                future.result(timeout=30)
     finally:
         pool.shutdown(wait=False)
+
+
+def test_batches_sent_ahead_give_the_image_of_one_at_a_time(scene, monkeypatch) -> None:
+    settings = RenderSettings(samples=6, threads=2, batch_size=500, seed=2, workers="processes")
+    most_pending = []
+    dispatch = ProcessBatches._dispatch
+
+    def counting(self):
+        dispatch(self)
+        most_pending.append(max(len(p) for p in self.pending))
+
+    monkeypatch.setattr(ProcessBatches, "_dispatch", counting)
+    # Under a time limit a worker gets one batch at a time (the limit then waits for one).
+    one = render(scene, replace(settings, time_limit=1000.0))
+    assert max(most_pending) == 1
+    most_pending.clear()
+    ahead = render(scene, settings)
+    assert max(most_pending) == 2  # a worker had its next batch waiting
+    np.testing.assert_array_equal(ahead.sum, one.sum)
+    np.testing.assert_array_equal(ahead.count, one.count)
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        np.arange(5, 70_000, dtype=np.int64),  # a run of pixels
+        np.full(65_536, 3, np.int64),  # one sample index
+        np.arange(10, dtype=np.int64)[::-1].copy(),  # indices, not a run: int32 on the wire
+        np.array([0, 2**40], np.int64),  # beyond int32
+        np.array([-1, 5], np.int64),
+        np.ones(1000),  # the alpha of paths that all hit
+        np.array([0.0, -0.0, 0.0]),  # equal but not the same bits
+        np.full((10, 3), 2.5, np.float32),
+        np.zeros(3, bool),
+        np.random.default_rng(1).random((7, 3)),
+        np.array([5], np.int64),
+        np.empty(0),
+    ],
+)
+def test_arrays_cross_packed_and_come_back_bit_for_bit(value) -> None:
+    again = unpack(pickle.loads(pickle.dumps(pack(value))))
+    assert again.dtype == value.dtype and again.shape == value.shape
+    assert again.tobytes() == value.tobytes()
+
+
+def test_a_uniform_batch_crosses_in_a_few_bytes() -> None:
+    pixel, sample = np.arange(65_536, dtype=np.int64), np.full(65_536, 7, np.int64)
+    assert len(pickle.dumps((pack(pixel), pack(sample)))) < 200
 
 
 def test_a_cancel_ends_the_workers_at_once(scene) -> None:
