@@ -17,6 +17,7 @@ outlive a render that ends with nothing in flight and serve the next one (Worker
 from __future__ import annotations
 
 import atexit
+import ctypes
 import dataclasses
 import os
 import secrets
@@ -54,6 +55,12 @@ host, port = address.rsplit(":", 1)
 serve((host, int(port)), key)
 """
 START_SECONDS = 60.0  # a worker that has not connected by then failed to start
+# glibc malloc settings of the workers (other C libraries ignore them). By default an array
+# over 128 kB (most of a bounce's temporaries: 32k lanes of float32) may come from a fresh mmap
+# whose every page faults on first use: 3,600 faults a batch on the Cornell box, about 5% of a
+# worker's CPU. Kept on the heap below 32 MB (the default's own ceiling) and not trimmed back
+# below 128 MB free, they fault 20x less; the heap is trimmed when a render ends (serve).
+WORKER_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(32 << 20), "MALLOC_TRIM_THRESHOLD_": str(128 << 20)}
 STOP_SECONDS = 2.0  # a worker asked to stop that has not left by then is killed
 
 
@@ -92,6 +99,8 @@ class WorkerProcesses:
         server.settimeout(START_SECONDS)
         host, port = server.getsockname()[:2]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        for name, value in WORKER_MALLOC.items():
+            env.setdefault(name, value)
         argv = [sys.executable, "-c", _BOOTSTRAP, str(KERNEL_DIR), f"{host}:{port}", key.hex()]
         self.procs = [subprocess.Popen(argv, env=env) for _ in range(count)]
         self.conns: list[Connection] = []
@@ -341,11 +350,22 @@ def serve(address, key: bytes) -> None:
                 prepared = _prepared(*message[1:])
             elif message[0] == "release":
                 prepared = None  # the scene's memory goes back before the next render
+                _trim_heap()
                 conn.send(RELEASED)
             else:
                 conn.send(_traced(prepared, message))
     except (EOFError, OSError):
         return  # the parent has gone
+
+
+def _trim_heap() -> None:
+    """Give the heap's free memory back to the system (glibc's malloc_trim; elsewhere
+    nothing): an idle worker holds only what it uses (WORKER_MALLOC keeps up to 128 MB free
+    on the heap while it renders)."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (AttributeError, OSError):
+        pass
 
 
 def _prepared(wire, settings: dict) -> PreparedScene:

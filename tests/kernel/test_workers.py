@@ -214,3 +214,22 @@ def test_waiting_after_a_render_leaves_its_workers_to_the_next(scene) -> None:
         pass
     assert [p.pid for p in second._pool.procs] == [p.pid for p in first._pool.procs]
     assert second.film.count.min() == 2
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/environ"), reason="reads /proc")
+def test_workers_keep_temporaries_on_the_heap_unless_the_user_set_malloc(
+    scene, monkeypatch
+) -> None:
+    from ember.kernel import workers
+
+    workers._stop_idle_workers()  # fresh workers: the environment is read at their start
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "12345")
+    pool = ProcessBatches(scene, RenderSettings(), workers=1)
+    try:
+        with open(f"/proc/{pool.procs[0].pid}/environ", "rb") as f:
+            env = dict(v.split(b"=", 1) for v in f.read().split(b"\0") if b"=" in v)
+    finally:
+        pool.shutdown(wait=False)
+        workers._stop_idle_workers()
+    assert env[b"MALLOC_MMAP_THRESHOLD_"] == str(32 << 20).encode()
+    assert env[b"MALLOC_TRIM_THRESHOLD_"] == b"12345"  # the user's own setting wins
