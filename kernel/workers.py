@@ -529,7 +529,8 @@ def batch_executor(
         and not 0 < settings.time_limit < PROCESS_MIN_SECONDS
     )
     if processes:
-        # A time limit stops submitting, then waits for what is in flight: one batch each.
+        # Under a time limit the batches in flight at its end are dropped (a render's tiles)
+        # or waited for (the kernel's own loop): one each, not two, is lost or waited for.
         depth = 1 if settings.time_limit else 2
         return ProcessBatches(prepared.scene, prepared.settings, settings.threads, track, depth)
     return ThreadBatches(prepared, settings.threads, track)
