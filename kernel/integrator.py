@@ -426,13 +426,7 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
     pick = None if lights.single_entry else lights.pick_uniform(bits[samples.LIGHT_PICK])
     ok = solid_angle_ok(bounce_of(si, ALL))
     ls = lights.sample(si.p, unit_f32(bits[samples.LIGHT_POINT]), pick, ok)
-    f = np.zeros((3, si.size))
-    pdf_bsdf = np.zeros(si.size, F32)
-    for bsdf, sel in bsdf_layer.by_kind(ps.kinds_present, si, shading):
-        if not bsdf.is_delta:
-            f_sel, pdf_sel = bsdf.eval_pdf(si, sel, select(ls.wi, sel))
-            scatter(f, sel, f_sel)
-            pdf_bsdf[sel] = pdf_sel
+    f, pdf_bsdf = _eval_bsdfs(ps, si, shading, ls.wi)
     if pass_only is not None:
         f[:, pass_only] = 0
     usable = ls.valid & (max3(f) > 0)
@@ -448,6 +442,21 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
     if ps.settings.strategy == "mis":
         w *= np.where(ls.is_delta, F32(1), mis_weight(ls.pdf, pdf_bsdf, ps.mis_power))
     out.add(si.item, si.beta * f * ls.le * w, bounce_of(si, ALL))
+
+
+def _eval_bsdfs(ps: PreparedScene, si, shading, wi: np.ndarray):
+    """((3, N) f, (N,) pdf) of every lane's BSDF for directions wi (0 for delta lobes)."""
+    kinds = list(bsdf_layer.by_kind(ps.kinds_present, si, shading))
+    if len(kinds) == 1 and kinds[0][1] is ALL and not kinds[0][0].is_delta:
+        return kinds[0][0].eval_pdf(si, ALL, wi)  # one BSDF for all lanes: its own arrays
+    f = np.zeros((3, si.size))
+    pdf = np.zeros(si.size, F32)
+    for bsdf, sel in kinds:
+        if not bsdf.is_delta:
+            f_sel, pdf_sel = bsdf.eval_pdf(si, sel, select(wi, sel))
+            scatter(f, sel, f_sel)
+            pdf[sel] = pdf_sel
+    return f, pdf
 
 
 def shadow_rays_clear(ps: PreparedScene, si, ls, usable: np.ndarray) -> np.ndarray:
@@ -478,16 +487,7 @@ def sample_bsdf(ps: PreparedScene, paths: PathState, si: SurfaceInteraction, sha
         return PathState.empty()
     set_id = samples.bounce_set(si.depth, samples.BSDF)
     u = ps.sampler.draw(si.seed, si.rev, set_id, 2 if ps.closures is None else 3)
-    wi = np.empty((3, si.size), F32)
-    weight = np.empty((3, si.size))
-    pdf = np.empty(si.size, F32)
-    delta = np.zeros(si.size, bool)
-    label = np.empty(si.size, np.int8)
-    for bsdf, sel in bsdf_layer.by_kind(ps.kinds_present, si, shading):
-        s = bsdf.sample(si, sel, select(u, sel))
-        scatter(wi, sel, s.wi)
-        scatter(weight, sel, s.weight)
-        pdf[sel], delta[sel], label[sel] = s.pdf, s.is_delta, s.label
+    wi, weight, pdf, delta, label = _sample_bsdfs(ps, si, shading, u)
     if pass_only is not None and pass_only.any():
         lanes = np.flatnonzero(pass_only)
         wi_pass, w_pass = surface.pass_through(si, shading, lanes)
@@ -510,6 +510,29 @@ def sample_bsdf(ps: PreparedScene, paths: PathState, si: SurfaceInteraction, sha
         origin, wi, np.full(n, DISTANT, F32), prev_p, pdf, delta, beta, si.item, si.depth + 1,
         si.seed, si.rev, surface.next_counts(ps.settings, si.counts, label),
     )  # fmt: skip
+
+
+def _sample_bsdfs(ps: PreparedScene, si, shading, u: np.ndarray):
+    """(wi, weight, pdf, delta, label) of every lane's BSDF sample, as arrays of their own
+    (the caller writes into them)."""
+    n = si.size
+    kinds = list(bsdf_layer.by_kind(ps.kinds_present, si, shading))
+    if len(kinds) == 1 and kinds[0][1] is ALL:  # one BSDF for all lanes: its arrays as they are
+        s = kinds[0][0].sample(si, ALL, u)
+        delta = np.zeros(n, bool)
+        delta[:] = s.is_delta
+        return s.wi, s.weight, s.pdf, delta, np.full(n, s.label, np.int8)
+    wi = np.empty((3, n), F32)
+    weight = np.empty((3, n))
+    pdf = np.empty(n, F32)
+    delta = np.zeros(n, bool)
+    label = np.empty(n, np.int8)
+    for bsdf, sel in kinds:
+        s = bsdf.sample(si, sel, select(u, sel))
+        scatter(wi, sel, s.wi)
+        scatter(weight, sel, s.weight)
+        pdf[sel], delta[sel], label[sel] = s.pdf, s.is_delta, s.label
+    return wi, weight, pdf, delta, label
 
 
 def _keep_mis_state(paths: PathState, si, label, prev_p, pdf, delta):

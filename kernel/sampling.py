@@ -21,21 +21,34 @@ INV_4PI = 0.25 / np.pi
 
 def square_to_concentric_disk(u: np.ndarray) -> np.ndarray:
     """(2, N) uniforms -> (2, N) points uniform on the unit disk (Shirley-Chiu, PBRT A.5.1)."""
+    return _concentric_disk_into(u, np.empty(u.shape, u.dtype))
+
+
+def _concentric_disk_into(u: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """square_to_concentric_disk written into out's first two rows (no stacking copy)."""
     a = 2 * u - 1
     ax, ay = a[0], a[1]
     use_x = np.abs(ax) > np.abs(ay)
     # Both zero would divide by zero; r = 0 there anyway.
     r = np.where(use_x, ax, ay)
     ratio = np.where(use_x, ay, ax) / np.where(r == 0, 1, r)
-    theta = np.where(use_x, ratio * (np.pi / 4), np.pi / 2 - ratio * (np.pi / 4)).astype(u.dtype)
-    return np.stack([r * np.cos(theta), r * np.sin(theta)])
+    theta = np.where(use_x, ratio * (np.pi / 4), np.pi / 2 - ratio * (np.pi / 4))
+    theta = theta.astype(u.dtype, copy=False)
+    np.cos(theta, out=out[0])
+    out[0] *= r
+    np.sin(theta, out=out[1])
+    out[1] *= r
+    return out
 
 
 def square_to_cosine_hemisphere(u: np.ndarray) -> np.ndarray:
     """(2, N) uniforms -> (3, N) local directions, z up, density cos(theta) / pi (Malley)."""
-    d = square_to_concentric_disk(u)
-    z = np.sqrt(np.maximum(0, 1 - d[0] * d[0] - d[1] * d[1]))
-    return np.stack([d[0], d[1], z])
+    out = np.empty((3, u.shape[1]), u.dtype)
+    d = _concentric_disk_into(u, out)
+    z = 1 - d[0] * d[0]
+    z -= d[1] * d[1]
+    np.sqrt(np.maximum(0, z, out=z), out=out[2])
+    return out
 
 
 def square_to_cosine_hemisphere_pdf(w: np.ndarray) -> np.ndarray:
