@@ -18,8 +18,9 @@ Error: relMSE = mean(((x - r)^2 - var_r) / (r^2 + 1e-2)) against one converged C
 so a bias of either engine counts as error. time x relMSE is constant for an unbiased renderer,
 so (t relMSE)_Ember / (t relMSE)_Cycles is the ratio of their times to any equal error.
 
-Kernel speed: one Ember kernel render of each scene records every ray query; the same queries
-replayed through raw Embree on the same threads give the ray-casting share of the kernel's time.
+Kernel speed: one Ember kernel render of each scene (--kernel-spp, by default the timed
+renders' sample count) records every ray query; the same queries replayed through raw Embree on
+the same threads give the ray-casting share of the kernel's time.
 
 The report (README.md and results.json) goes to --out; references are cached under
 .cache/ember-bench/ keyed by scene, resolution, settings and the bpy version.
@@ -209,7 +210,8 @@ def write_report(results: dict, args, out: Path) -> None:
         f"commit {results['commit']}, bpy {results['bpy']}. {args.resolution}x{args.resolution}, "
         f"{args.spp} spp, {args.bounces} bounces, {args.threads} threads, fastest of "
         f"{args.repeats} renders each; errors against a {args.reference_spp}-spp Cycles "
-        "reference. Lower is better everywhere but in the last column.",
+        f"reference; kernel speed and cores from kernel renders of {args.kernel_spp} spp. "
+        "Lower is better everywhere but in the last two columns.",
         "",
         "| scene | Ember s | Ember relRMSE | Cycles s | Cycles relRMSE | relRMSE ratio | "
         "time to equal error / Cycles' | kernel M rays/s | share of raw Embree |",
@@ -304,12 +306,20 @@ def parse_args(argv):
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--reference-spp", type=int, default=4096)
     ap.add_argument("--reference-parts", type=int, default=8)
-    ap.add_argument("--kernel-spp", type=int, default=16)
+    ap.add_argument(
+        "--kernel-spp",
+        type=int,
+        default=None,
+        help="samples of the kernel-speed and cores renders (default --spp: the timed renders'; "
+        "at 16 spp a render's fixed costs, ~0.1 s, were 10-30%% of a 1 s render)",
+    )
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "vs_cycles")
     ap.add_argument("--quick", action="store_true", help="64 px, 1024-spp reference: a smoke run")
     args = ap.parse_args(argv)
     if args.quick:
         args.resolution, args.reference_spp, args.repeats = 64, 1024, 1
+    if args.kernel_spp is None:
+        args.kernel_spp = args.spp
     return args
 
 
