@@ -301,6 +301,9 @@ def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1,
     if lanes.size == paths.size:
         lanes = ALL
     prim, b1, b2, t = (select(a, lanes) for a in (prim, b1, b2, t))
+    # Embree's int32 ids as intp once: every take converts other index types itself (a
+    # 13-row gather took 1.3x as long).
+    prim = prim.astype(np.intp)
     g = gather(ps.tri_table, prim)
     p0, e1, e2, ng = g[0:3], g[3:6], g[6:9], g[9:12]
     p = p0 + b1 * e1 + b2 * e2
