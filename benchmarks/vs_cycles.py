@@ -146,6 +146,15 @@ def summary(runs: list) -> dict:
     }
 
 
+def paired_ratio(ember: dict, cycles: dict) -> float:
+    """Time to equal error from the renders taken in turns: the median over rounds of Ember's
+    time over Cycles' in the same round, times the ratio of their mean relMSEs. A load burst
+    on the shared machine slows both renders of a round, so it hardly moves this; the fastest
+    of each (the main figure) can pair one engine's lucky render with the other's slow ones."""
+    rounds = np.array(ember["seconds_all"]) / np.array(cycles["seconds_all"])
+    return float(np.median(rounds) * ember["rel_mse"] / cycles["rel_mse"])
+
+
 def kernel_speed(name: str, args) -> dict:
     """The kernel's rays/s and raw Embree's on the same recorded rays, args.threads each."""
     scene = SCENES[name](args.resolution)
@@ -187,12 +196,14 @@ def run_scene(name: str, args, work: Path) -> dict:
     cycles_best = min(("cycles_tree", "cycles_no_tree"), key=lambda k: out[k]["work"])
     out["cycles_best"] = cycles_best
     out["rel_rmse_ratio"] = out["ember"]["rel_rmse"] / out[cycles_best]["rel_rmse"]
+    out["time_to_equal_error_paired"] = paired_ratio(out["ember"], out[cycles_best])
     out["kernel"] = kernel_speed(name, args)
     print(
         f"{name}: Ember {out['ember']['seconds']:.2f} s relRMSE {out['ember']['rel_rmse']:.4f}; "
         f"Cycles ({cycles_best}) {out[cycles_best]['seconds']:.2f} s relRMSE "
         f"{out[cycles_best]['rel_rmse']:.4f}; time to equal error "
-        f"{out['time_to_equal_error_ratio']:.2f}x Cycles'; kernel "
+        f"{out['time_to_equal_error_ratio']:.2f}x Cycles' (rounds' median "
+        f"{out['time_to_equal_error_paired']:.2f}x); kernel "
         f"{out['kernel']['rays_per_second'] / 1e6:.2f} M rays/s = "
         f"{out['kernel']['embree_share']:.0%} of raw Embree",
         flush=True,
@@ -211,11 +222,15 @@ def write_report(results: dict, args, out: Path) -> None:
         f"{args.spp} spp, {args.bounces} bounces, {args.threads} threads, fastest of "
         f"{args.repeats} renders each; errors against a {args.reference_spp}-spp Cycles "
         f"reference; kernel speed and cores from kernel renders of {args.kernel_spp} spp. "
-        "Lower is better everywhere but in the last two columns.",
+        "Lower is better everywhere but in the last two columns. Time to equal error: "
+        "(t relMSE) of Ember over Cycles', from each one's fastest render and mean relMSE; "
+        "then from the renders taken in the same round (the median over rounds of their "
+        "times' ratio), which a load burst on the machine hardly moves.",
         "",
         "| scene | Ember s | Ember relRMSE | Cycles s | Cycles relRMSE | relRMSE ratio | "
-        "time to equal error / Cycles' | kernel M rays/s | share of raw Embree |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "time to equal error / Cycles' | the same, median of rounds | kernel M rays/s | "
+        "share of raw Embree |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in results["scenes"].items():
         e, c, k = r["ember"], r[r["cycles_best"]], r["kernel"]
@@ -223,7 +238,8 @@ def write_report(results: dict, args, out: Path) -> None:
         lines.append(
             f"| {TITLES[name]} | {e['seconds']:.2f} | {e['rel_rmse']:.4f} | "
             f"{c['seconds']:.2f} ({tree}) | {c['rel_rmse']:.4f} | {r['rel_rmse_ratio']:.2f} | "
-            f"**{r['time_to_equal_error_ratio']:.2f}x** | {k['rays_per_second'] / 1e6:.2f} | "
+            f"**{r['time_to_equal_error_ratio']:.2f}x** | "
+            f"{r['time_to_equal_error_paired']:.2f}x | {k['rays_per_second'] / 1e6:.2f} | "
             f"{k['embree_share']:.0%} |"
         )
     lines += [
