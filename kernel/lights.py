@@ -97,13 +97,24 @@ class LightSample:
         )
 
     def put(self, sel, wi, dist, le, pdf, valid, is_delta=False, target_offset=0.0) -> None:
-        """Write the samples of lanes `sel` (a slice or an index array)."""
-        self.wi[:, sel], self.dist[sel], self.le[:, sel], self.pdf[sel] = wi, dist, le, pdf
-        self.valid[sel], self.is_delta[sel], self.target_offset[sel] = (
-            valid,
-            is_delta,
-            target_offset,
-        )
+        """Write the samples of lanes `sel` (a slice or an index array). For every lane (ALL),
+        arrays of the field's own shape and type are kept as they are, not copied."""
+        values = zip(("wi", "dist", "le", "pdf", "valid", "is_delta", "target_offset"),
+                     (wi, dist, le, pdf, valid, is_delta, target_offset), strict=True)  # fmt: skip
+        for name, value in values:
+            field = getattr(self, name)
+            if sel is ALL and _same_layout(value, field):
+                setattr(self, name, value)
+            else:
+                field[..., sel] = value
+
+
+def _same_layout(value, field: np.ndarray) -> bool:
+    """Can `value` stand for `field`: a writeable array of its shape and type (not a broadcast
+    view, which later in-place arithmetic could not write)?"""
+    if not isinstance(value, np.ndarray) or not value.flags.writeable:
+        return False
+    return value.shape == field.shape and value.dtype == field.dtype
 
 
 # ---- emitting triangles ----------------------------------------------------------------------
