@@ -53,7 +53,8 @@ def frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def to_world(local: np.ndarray, n: np.ndarray) -> np.ndarray:
     """(3, N) local directions (z along the unit normal n) rotated into world space: x s +
-    y t + z n with frame's (s, t), row by row (no (3, N) temporaries: a third faster)."""
+    y t + z n with frame's (s, t), row by row (no (3, N) temporaries: 1.4-2.4x faster at 32k
+    lanes than building the frame's vectors first)."""
     x, y, z = local
     sign = np.where(n[2] >= 0, 1, -1).astype(n.dtype)
     a = -1 / (sign + n[2])

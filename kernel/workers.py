@@ -390,8 +390,8 @@ _INT32_MAX = np.iinfo(np.int32).max
 
 # A packed array is a plain tuple (the two sides import the kernel under different names, so
 # nothing goes by class): (_PACKED, kind, first, shape, dtype, data) for a run first, first + 1,
-# ... ("run"), one value repeated ("same": a uniform batch's sample index, the alpha of paths
-# that all hit), or int64 indices sent as int32 ("int32", in data).
+# ... ("run"), one value repeated ("same", data its one element: a uniform batch's sample index,
+# the alpha of paths that all hit), or int64 indices sent as int32 ("int32", in data).
 _PACKED = "__ember_packed__"
 
 
@@ -406,8 +406,8 @@ def pack(value):
         if flat[-1] - first == flat.size - 1 and (np.diff(flat) == 1).all():
             return (_PACKED, "run", int(first), value.shape, "int64", None)
     bits = flat.view(f"u{value.dtype.itemsize}")  # bit for bit: -0.0 is not 0.0
-    if (bits == bits[0]).all():
-        return (_PACKED, "same", first.item(), value.shape, value.dtype.str, None)
+    if (bits == bits[0]).all():  # the value kept as an array of one: NaN payloads too
+        return (_PACKED, "same", 0, value.shape, value.dtype.str, flat[:1].copy())
     if value.dtype == np.int64 and 0 <= flat.min() and flat.max() <= _INT32_MAX:
         return (_PACKED, "int32", 0, value.shape, "int64", value.astype(np.int32))
     return value
@@ -421,7 +421,7 @@ def unpack(value):
     if kind == "run":
         return np.arange(first, first + shape[0], dtype=dtype)
     if kind == "same":
-        return np.full(shape, first, dtype)
+        return np.repeat(data, int(np.prod(shape))).reshape(shape)
     return data.astype(dtype)
 
 

@@ -83,6 +83,7 @@ def test_batches_sent_ahead_give_the_image_of_one_at_a_time(scene, monkeypatch) 
         np.array([-1, 5], np.int64),
         np.ones(1000),  # the alpha of paths that all hit
         np.array([0.0, -0.0, 0.0]),  # equal but not the same bits
+        np.full(4, np.uint32(0x7FC00001)).view(np.float32),  # a NaN with a payload
         np.full((10, 3), 2.5, np.float32),
         np.zeros(3, bool),
         np.random.default_rng(1).random((7, 3)),
@@ -98,7 +99,7 @@ def test_arrays_cross_packed_and_come_back_bit_for_bit(value) -> None:
 
 def test_a_uniform_batch_crosses_in_a_few_bytes() -> None:
     pixel, sample = np.arange(65_536, dtype=np.int64), np.full(65_536, 7, np.int64)
-    assert len(pickle.dumps((pack(pixel), pack(sample)))) < 200
+    assert len(pickle.dumps((pack(pixel), pack(sample)))) < 500  # not 1 MB
 
 
 def test_a_cancel_ends_the_workers_at_once(scene) -> None:
