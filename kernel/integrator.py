@@ -447,11 +447,18 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
     out.add(si.item, si.beta * f * ls.le * w, bounce_of(si, ALL))
 
 
+def _one_bsdf(kinds: list):
+    """The BSDF of every lane when by_kind gave one for all lanes (its results can then be
+    used as they are, not scattered into copies), else None."""
+    return kinds[0][0] if len(kinds) == 1 and kinds[0][1] is ALL else None
+
+
 def _eval_bsdfs(ps: PreparedScene, si, shading, wi: np.ndarray):
     """((3, N) f, (N,) pdf) of every lane's BSDF for directions wi (0 for delta lobes)."""
     kinds = list(bsdf_layer.by_kind(ps.kinds_present, si, shading))
-    if len(kinds) == 1 and kinds[0][1] is ALL and not kinds[0][0].is_delta:
-        return kinds[0][0].eval_pdf(si, ALL, wi)  # one BSDF for all lanes: its own arrays
+    only = _one_bsdf(kinds)
+    if only is not None and not only.is_delta:
+        return only.eval_pdf(si, ALL, wi)
     f = np.zeros((3, si.size))
     pdf = np.zeros(si.size, F32)
     for bsdf, sel in kinds:
@@ -520,11 +527,10 @@ def _sample_bsdfs(ps: PreparedScene, si, shading, u: np.ndarray):
     (the caller writes into them)."""
     n = si.size
     kinds = list(bsdf_layer.by_kind(ps.kinds_present, si, shading))
-    if len(kinds) == 1 and kinds[0][1] is ALL:  # one BSDF for all lanes: its arrays as they are
-        s = kinds[0][0].sample(si, ALL, u)
-        delta = np.zeros(n, bool)
-        delta[:] = s.is_delta
-        return s.wi, s.weight, s.pdf, delta, np.full(n, s.label, np.int8)
+    only = _one_bsdf(kinds)
+    if only is not None:
+        s = only.sample(si, ALL, u)
+        return s.wi, s.weight, s.pdf, np.full(n, s.is_delta, bool), np.full(n, s.label, np.int8)
     wi = np.empty((3, n), F32)
     weight = np.empty((3, n))
     pdf = np.empty(n, F32)
