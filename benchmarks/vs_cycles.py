@@ -18,9 +18,10 @@ Error: relMSE = mean(((x - r)^2 - var_r) / (r^2 + 1e-2)) against one converged C
 so a bias of either engine counts as error. time x relMSE is constant for an unbiased renderer,
 so (t relMSE)_Ember / (t relMSE)_Cycles is the ratio of their times to any equal error.
 
-Kernel speed: one Ember kernel render of each scene (--kernel-spp, by default the timed
-renders' sample count) records every ray query; the same queries replayed through raw Embree on
-the same threads give the ray-casting share of the kernel's time.
+Kernel speed: Ember kernel renders of each scene (--kernel-spp, by default the timed renders'
+sample count; the film keeps what the timed F12 renders' view layer asks for) record every ray
+query; the same queries replayed through raw Embree on the same threads give the ray-casting
+share of the kernel's time. Both are the fastest of --kernel-repeats, as the timed renders are.
 
 The report (README.md and results.json) goes to --out; references are cached under
 .cache/ember-bench/ keyed by scene, resolution, settings and the bpy version.
@@ -45,8 +46,10 @@ import numpy as np
 from ember.benchmarks.convergence import CACHE, REPO, Reference, relative_mse
 from ember.benchmarks.cycles_compare import configure_cycles, configure_ember, render_exr
 from ember.benchmarks.threads import SCENES, gil_share, throughput
+from ember.engine.result import film_layout
 from ember.examples import cornell_box
 from ember.kernel import Renderer, RenderSettings
+from ember.kernel.film import FilmLayout
 
 TITLES = {
     "cornell_large": "Cornell box, ceiling-sized light",
@@ -155,35 +158,49 @@ def paired_ratio(ember: dict, cycles: dict) -> float:
     return float(np.median(rounds) * ember["rel_mse"] / cycles["rel_mse"])
 
 
-def kernel_speed(name: str, args) -> dict:
-    """The kernel's rays/s and raw Embree's on the same recorded rays, args.threads each."""
+def kernel_speed(name: str, args, layout: FilmLayout) -> dict:
+    """The kernel's rays/s and raw Embree's on the same recorded rays, args.threads each, the
+    fastest of args.kernel_repeats each (the machine is shared: a render's time moves by 20%
+    between runs)."""
     scene = SCENES[name](args.resolution)
     settings = RenderSettings(samples=args.kernel_spp, threads=args.threads,
                               max_bounces=args.bounces)  # fmt: skip
-    timed = Renderer(scene, settings)
-    for _ in timed.passes():
-        pass
-    st = timed.film.stats
+    stats = []
+    for _ in range(args.kernel_repeats):
+        timed = Renderer(scene, settings, layout=layout)
+        for _ in timed.passes():
+            pass
+        stats.append(timed.film.stats)
+    st = min(stats, key=lambda s: s["seconds"])
     # Recording needs the queries in this process: threads (the rays are the same either way).
-    recorded = Renderer(scene, replace(settings, workers="threads"))
+    recorded = Renderer(scene, replace(settings, workers="threads"), layout=layout)
     records: list = []
     recorded.prepared.accel.recorder = records
     for _ in recorded.passes():
         pass
     accel = recorded.prepared.accel
     n_rays = sum(r[1].shape[0] for r in records)
-    t0 = time.perf_counter()
-    with ThreadPoolExecutor(args.threads) as pool:
-        list(pool.map(lambda r: accel.replay(*r), records))
-    raw = time.perf_counter() - t0
+    raw = np.inf
+    for _ in range(args.kernel_repeats):
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(args.threads) as pool:
+            list(pool.map(lambda r: accel.replay(*r), records))
+        raw = min(raw, time.perf_counter() - t0)
     return {
         "kernel_seconds": st["seconds"],
+        "kernel_seconds_all": [s["seconds"] for s in stats],
         "samples_per_second": st["samples_per_second"],
         "rays_per_second": st["rays_per_second"],
         "rays_per_sample": st["rays_total"] / st["samples"],
         "embree_rays_per_second": n_rays / raw,
         "embree_share": raw / st["seconds"],
     }
+
+
+def f12_layout(blend: Path) -> FilmLayout:
+    """The film an F12 render of `blend` keeps (its view layer's passes), as the engine asks."""
+    scene = open_blend(blend)
+    return film_layout(scene.view_layers[0], scene.render.film_transparent)
 
 
 def run_scene(name: str, args, work: Path) -> dict:
@@ -197,7 +214,7 @@ def run_scene(name: str, args, work: Path) -> dict:
     out["cycles_best"] = cycles_best
     out["rel_rmse_ratio"] = out["ember"]["rel_rmse"] / out[cycles_best]["rel_rmse"]
     out["time_to_equal_error_paired"] = paired_ratio(out["ember"], out[cycles_best])
-    out["kernel"] = kernel_speed(name, args)
+    out["kernel"] = kernel_speed(name, args, f12_layout(blend))
     print(
         f"{name}: Ember {out['ember']['seconds']:.2f} s relRMSE {out['ember']['rel_rmse']:.4f}; "
         f"Cycles ({cycles_best}) {out[cycles_best]['seconds']:.2f} s relRMSE "
@@ -221,7 +238,8 @@ def write_report(results: dict, args, out: Path) -> None:
         f"commit {results['commit']}, bpy {results['bpy']}. {args.resolution}x{args.resolution}, "
         f"{args.spp} spp, {args.bounces} bounces, {args.threads} threads, fastest of "
         f"{args.repeats} renders each; errors against a {args.reference_spp}-spp Cycles "
-        f"reference; kernel speed and cores from kernel renders of {args.kernel_spp} spp. "
+        f"reference; kernel speed and cores from kernel renders of {args.kernel_spp} spp "
+        f"(fastest of {args.kernel_repeats}, with the passes the F12 renders keep). "
         "Lower is better everywhere but in the last two columns. Time to equal error: "
         "(t relMSE) of Ember over Cycles', from each one's fastest render and mean relMSE; "
         "then from the renders taken in the same round (the median over rounds of their "
@@ -329,11 +347,18 @@ def parse_args(argv):
         help="samples of the kernel-speed and cores renders (default --spp: the timed renders'; "
         "at 16 spp a render's fixed costs, ~0.1 s, were 10-30%% of a 1 s render)",
     )
+    ap.add_argument(
+        "--kernel-repeats",
+        type=int,
+        default=3,
+        help="kernel renders and raw Embree replays per scene (the fastest counts)",
+    )
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "vs_cycles")
     ap.add_argument("--quick", action="store_true", help="64 px, 1024-spp reference: a smoke run")
     args = ap.parse_args(argv)
     if args.quick:
         args.resolution, args.reference_spp, args.repeats = 64, 1024, 1
+        args.kernel_repeats = 1
     if args.kernel_spp is None:
         args.kernel_spp = args.spp
     return args
