@@ -205,7 +205,10 @@ class ProcessBatches:
     batches per worker are sent ahead (the renderer keeps `in_flight` of them in flight): with
     the next batch already waiting in its connection, a worker goes straight on from one batch
     to the next instead of idling while the parent receives, splats and sends (5-12% of a
-    worker's time on the Cornell box with one batch each)."""
+    worker's time on the Cornell box with one batch each). A batch's radiance comes back
+    through the worker's reply area, `depth` slots of shared memory (ReplyArea), instead of
+    the connection: 1.5 MB a batch cost the parent 2.3 ms to receive and unpickle, a copy out
+    of the slot 0.2."""
 
     def __init__(
         self,
@@ -220,9 +223,10 @@ class ProcessBatches:
         self.procs, self.conns = self.workers.procs, self.workers.conns
         self.shared = SharedArrays()
         try:
-            wire = ("scene", self.shared.share(scene_to_wire(scene)), dataclasses.asdict(settings))
-            for conn in self.conns:
-                conn.send(wire)
+            wire = self.shared.share(scene_to_wire(scene))
+            self.replies = [ReplyArea(self.shared, depth, settings.batch_size) for _ in self.conns]
+            for conn, reply in zip(self.conns, self.replies, strict=True):
+                conn.send(("scene", wire, dataclasses.asdict(settings), reply.description))
         except BaseException:
             self.workers.kill()
             self.shared.remove()
@@ -232,8 +236,10 @@ class ProcessBatches:
         self.queue: deque = deque()
         self.lock = threading.Lock()
         self.failed = self.closed = False
-        # Per worker, the (future, pixel, sample) it was sent, oldest (the one tracing) first.
+        # Per worker, the (future, pixel, sample) it was sent, oldest (the one tracing) first,
+        # and the slots of its reply area no batch in flight writes to.
         self.pending: list[deque] = [deque() for _ in range(workers)]
+        self.free_slots: list[deque] = [deque(range(depth)) for _ in range(workers)]
         self.readers = [
             threading.Thread(target=self._read, args=(k,), daemon=True) for k in range(workers)
         ]
@@ -257,7 +263,8 @@ class ProcessBatches:
             if not future.set_running_or_notify_cancel():
                 continue
             self.pending[k].append((future, pixel, sample))
-            self.conns[k].send(("batch", pack(pixel), pack(sample), *self.track))
+            slot = self.free_slots[k].popleft()
+            self.conns[k].send(("batch", pack(pixel), pack(sample), slot, *self.track))
 
     def _read(self, k: int) -> None:
         """Results of worker k until it acknowledges a release, or fails."""
@@ -269,6 +276,9 @@ class ProcessBatches:
                 reply = RuntimeError("an Ember worker process ended")
             if isinstance(reply, str):  # RELEASED: the worker dropped the scene
                 return
+            if not isinstance(reply, Exception):
+                # Copied out before its slot can go to another batch (_dispatch, below).
+                reply = self.replies[k].collect(reply)
             with self.lock:
                 pending = self.pending[k]
                 future, pixel, sample = pending.popleft() if pending else (None, None, None)
@@ -277,12 +287,13 @@ class ProcessBatches:
                     failed_too = list(pending)
                     pending.clear()
                 else:
+                    self.free_slots[k].append(reply[-1])
                     self._dispatch()
             if future is not None:
                 if isinstance(reply, Exception):
                     future.set_exception(reply)
                 else:
-                    future.set_result(BatchResult(pixel, sample, *map(unpack, reply)))
+                    future.set_result(BatchResult(pixel, sample, *map(unpack, reply[:-1])))
             if isinstance(reply, Exception):
                 for later, _, _ in failed_too:  # sent after it: this worker will not answer
                     later.set_exception(reply)
@@ -340,20 +351,21 @@ def serve(address, key: bytes) -> None:
     """A worker's loop: a scene, its batches, a release; again for the next render, until told
     to stop, the parent leaves or IDLE_SECONDS pass without a message."""
     conn = Client(address, authkey=key)
-    prepared = None
+    prepared = reply = None
     try:
         while conn.poll(IDLE_SECONDS):
             message = conn.recv()
             if message[0] == "stop":
                 return
             if message[0] == "scene":
-                prepared = _prepared(*message[1:])
+                prepared = _prepared(*message[1:3])
+                reply = ReplyArea.mapped(message[3])
             elif message[0] == "release":
-                prepared = None  # the scene's memory goes back before the next render
+                prepared = reply = None  # the scene's memory goes back before the next render
                 _trim_heap()
                 conn.send(RELEASED)
             else:
-                conn.send(_traced(prepared, message))
+                conn.send(_traced(prepared, reply, message))
     except (EOFError, OSError):
         return  # the parent has gone
 
@@ -373,13 +385,20 @@ def _prepared(wire, settings: dict) -> PreparedScene:
     return PreparedScene(scene_from_wire(unshare(wire)), RenderSettings(**settings))
 
 
-def _traced(prepared: PreparedScene, message):
-    """A batch's result as plain fields, or the error to re-raise in the parent."""
-    _, pixel, sample, *track = message
+def _traced(prepared: PreparedScene, reply: np.ndarray, message):
+    """A batch's result as plain fields, its radiance written to slot `slot` of the reply area
+    (or sent along if it does not fit), then the slot; or the error to re-raise in the
+    parent."""
+    _, pixel, sample, slot, *track = message
     try:
         res = trace_batch(prepared, unpack(pixel), unpack(sample), *track)
         # All but the work items, which the parent keeps: a fifth less to send.
-        return tuple(pack(getattr(res, f.name)) for f in dataclasses.fields(res)[2:])
+        fields = [getattr(res, f.name) for f in dataclasses.fields(res)[2:]]
+        n = res.radiance.shape[0]
+        if n <= reply.shape[1]:
+            reply[slot, :n] = res.radiance
+            fields[0] = (_IN_REPLY, n)
+        return (*map(pack, fields), slot)
     except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
         return RuntimeError(f"{type(exc).__name__}: {exc}")
 
@@ -447,13 +466,20 @@ class SharedArrays:
         if isinstance(value, (list, tuple)):
             return type(value)(self.share(v) for v in value)
         if isinstance(value, np.ndarray) and value.size and value.nbytes >= SHARE_MIN_BYTES:
-            if self.folder is None:
-                shm = "/dev/shm" if os.path.isdir("/dev/shm") else None
-                self.folder = tempfile.mkdtemp(prefix="ember-", dir=shm)
-            path = os.path.join(self.folder, f"{len(os.listdir(self.folder))}.bin")
+            path = self._next_path()
             value.tofile(path)  # C order, whatever the array's layout
             return {_SHARED_KEY: path, "dtype": value.dtype.str, "shape": value.shape}
         return value
+
+    def new_file(self, shape: tuple, dtype) -> np.memmap:
+        """A zeroed array in a new file of the folder, mapped read-write."""
+        return np.memmap(self._next_path(), np.dtype(dtype), "w+", shape=shape)
+
+    def _next_path(self) -> str:
+        if self.folder is None:
+            shm = "/dev/shm" if os.path.isdir("/dev/shm") else None
+            self.folder = tempfile.mkdtemp(prefix="ember-", dir=shm)
+        return os.path.join(self.folder, f"{len(os.listdir(self.folder))}.bin")
 
     def remove(self) -> None:
         if self.folder is not None:
@@ -471,6 +497,32 @@ def unshare(value):
     if isinstance(value, (list, tuple)):
         return type(value)(unshare(v) for v in value)
     return value
+
+
+_IN_REPLY = "__ember_in_reply_area__"  # a result field left in the reply area: (_IN_REPLY, rows)
+
+
+class ReplyArea:
+    """A worker's radiance replies: `slots` (capacity, 3) float64 arrays in one shared file
+    (SharedArrays' folder, removed with it). The parent gives each batch it sends a free slot;
+    the worker writes the batch's radiance there and replies with the slot; the parent copies
+    the rows out before the slot goes to another batch."""
+
+    def __init__(self, shared: SharedArrays, slots: int, capacity: int) -> None:
+        self.array = shared.new_file((slots, capacity, 3), np.float64)
+        self.description = {"path": self.array.filename, "shape": self.array.shape}
+
+    @staticmethod
+    def mapped(description: dict) -> np.ndarray:
+        """The worker's view of a reply area (writable: the parent reads what it writes)."""
+        return np.memmap(description["path"], np.float64, "r+", shape=tuple(description["shape"]))
+
+    def collect(self, reply: tuple) -> tuple:
+        """A worker's reply with its radiance copied out of the slot the reply names."""
+        field = reply[0]
+        if not (isinstance(field, tuple) and len(field) == 2 and field[0] == _IN_REPLY):
+            return reply
+        return (np.array(self.array[reply[-1], : field[1]]), *reply[1:])  # a plain copy
 
 
 # ---- the scene as plain data ----------------------------------------------------------------

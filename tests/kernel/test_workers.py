@@ -102,6 +102,34 @@ def test_a_uniform_batch_crosses_in_a_few_bytes() -> None:
     assert len(pickle.dumps((pack(pixel), pack(sample)))) < 500  # not 1 MB
 
 
+def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -> None:
+    """The worker writes a batch's radiance to its slot and replies in a few bytes; the parent
+    copies the slot's rows out, equal bit for bit to what the batch traced. A batch larger than
+    a slot sends its radiance along instead."""
+    from ember.kernel.integrator import trace_batch
+    from ember.kernel.prepare import PreparedScene
+    from ember.kernel.workers import ReplyArea, SharedArrays, _traced
+
+    settings = RenderSettings(samples=4)
+    prepared = PreparedScene(scene, settings)
+    pixel, sample = np.arange(SIZE * SIZE), np.full(SIZE * SIZE, 3, np.int64)
+    track = (False, False, False, False)  # an F12 render's: radiance and alpha only
+    want = trace_batch(prepared, pixel, sample, *track).radiance
+    shared = SharedArrays()
+    try:
+        fits, small = ReplyArea(shared, 2, pixel.size), ReplyArea(shared, 2, pixel.size - 1)
+        message = ("batch", pack(pixel), pack(sample), 1, *track)
+        reply = _traced(prepared, ReplyArea.mapped(fits.description), message)
+        # Alpha crosses (8 bytes a path: some camera rays leave the open box), radiance not.
+        assert len(pickle.dumps(reply)) < want.nbytes / 2 and reply[-1] == 1
+        got = fits.collect(reply)[0]
+        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+        sent = _traced(prepared, ReplyArea.mapped(small.description), message)
+        assert unpack(small.collect(sent)[0]).tobytes() == want.tobytes()
+    finally:
+        shared.remove()
+
+
 def test_a_cancel_ends_the_workers_at_once(scene) -> None:
     settings = RenderSettings(samples=10_000, threads=2, workers="processes", batch_size=1 << 18)
     renderer = Renderer(scene, settings)
