@@ -8,7 +8,10 @@ process at 250 Hz twice, once counting every sample of the thread that traces an
 samples where that thread holds the GIL (`py-spy record --gil`); their ratio is the share. With
 a share g, N threads need N g of one GIL, and Amdahl's law gives S(N) = N / (1 + (N - 1) g);
 processes hold a GIL each and scale as cores do, S(N) = N e, e the efficiency measured with two
-(memory bandwidth and clock shared by the cores; held constant, an optimistic assumption).
+(memory bandwidth and clock shared by the cores; held constant, an optimistic assumption; at
+most 1), until the parent's own work per batch (receiving its result, adding it to the film,
+sending the next) fills its core: S(N) = min(N e, B), B = one thread's seconds per batch over
+the parent's CPU seconds per batch in the processes' render.
 """
 
 from __future__ import annotations
@@ -47,19 +50,38 @@ while time.perf_counter() < end:
 
 
 def throughput(scene, threads: int, workers: str, spp: int) -> dict:
-    """Rays per second of a whole render (the best of two, the machine is shared)."""
+    """Rays per second of a whole render (the best of two, the machine is shared), its batches
+    and the CPU seconds of this process (with worker processes: the parent's own work)."""
     best = None
     for _ in range(2):
         settings = RenderSettings(samples=spp, threads=threads, workers=workers, max_bounces=8)
         renderer = Renderer(scene, settings)
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         for _ in renderer.passes():
             pass
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - cpu0
         rate = renderer.film.stats["rays_total"] / seconds
         if best is None or rate > best["rays_per_second"]:
-            best = {"seconds": seconds, "rays_per_second": rate}
+            batches = renderer.film.stats["passes"]
+            best = {"seconds": seconds, "rays_per_second": rate, "batches": batches,
+                    "cpu_seconds": cpu}  # fmt: skip
     return best
+
+
+def scaling_model(runs: dict, g: float | None, cores=(8, 16)) -> dict:
+    """Modelled speed-ups over one thread (module docstring) from runs of throughput():
+    threads_1 and processes_2, and the GIL share g (None: threads not modelled)."""
+    one, two = runs["threads_1"], runs["processes_2"]
+    e = min(1.0, two["rays_per_second"] / (2 * one["rays_per_second"]))
+    parent_bound = (one["seconds"] / one["batches"]) / (two["cpu_seconds"] / two["batches"])
+    model = {
+        n: {
+            "threads": None if g is None else n / (1 + (n - 1) * g),
+            "processes": min(n * e, parent_bound),
+        }  # fmt: skip
+        for n in cores
+    }
+    return {"process_efficiency": e, "parent_bound": parent_bound, "model": model}
 
 
 def gil_share(scene: str, res: int, seconds: float = 8.0) -> float | None:
@@ -96,20 +118,19 @@ def main(argv: list[str] | None = None) -> int:
     }
     one = runs["threads_1"]["rays_per_second"]
     g = gil_share(args.scene, args.resolution)
-    e = runs["processes_2"]["rays_per_second"] / (2 * one)
+    scaling = scaling_model(runs, g, (2, 8, 16))
     print(f"{args.scene} {args.resolution}^2, {args.spp} spp:")
     for name, r in runs.items():
         print(f"  {name:12s} {r['rays_per_second'] / 1e6:6.2f} M rays/s  "
               f"({r['rays_per_second'] / one:.2f}x one thread, {r['seconds']:.2f} s)")  # fmt: skip
-    model = {}
     if g is not None:
         print(f"  GIL held by the tracing thread: {g:.1%} of its time (py-spy --gil)")
-        for n in (2, 8, 16):
-            model[n] = {"threads": n / (1 + (n - 1) * g), "processes": n * e}
-            print(f"  model, {n:2d} cores: threads {model[n]['threads']:.1f}x, "
-                  f"processes {model[n]['processes']:.1f}x one thread")  # fmt: skip
+    print(f"  the parent's work per batch bounds processes at {scaling['parent_bound']:.0f}x")
+    for n, m in scaling["model"].items():
+        t = "?" if m["threads"] is None else f"{m['threads']:.1f}x"
+        print(f"  model, {n:2d} cores: threads {t}, processes {m['processes']:.1f}x one thread")
     if args.json:
-        args.json.write_text(json.dumps({"runs": runs, "gil_share": g, "model": model}, indent=1))
+        args.json.write_text(json.dumps({"runs": runs, "gil_share": g, **scaling}, indent=1))
     return 0
 
 

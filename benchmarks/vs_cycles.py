@@ -45,7 +45,7 @@ import numpy as np
 
 from ember.benchmarks.convergence import CACHE, REPO, Reference, relative_mse
 from ember.benchmarks.cycles_compare import configure_cycles, configure_ember, render_exr
-from ember.benchmarks.threads import SCENES, gil_share, throughput
+from ember.benchmarks.threads import SCENES, gil_share, scaling_model, throughput
 from ember.engine.result import film_layout
 from ember.examples import cornell_box
 from ember.kernel import Renderer, RenderSettings
@@ -296,12 +296,7 @@ def cores(args) -> dict:
         "processes_2": throughput(scene, 2, "processes", args.kernel_spp),
     }
     g = gil_share("cornell_large", args.resolution)
-    e = runs["processes_2"]["rays_per_second"] / (2 * runs["threads_1"]["rays_per_second"])
-    model = {
-        n: {"threads": None if g is None else n / (1 + (n - 1) * g), "processes": n * e}
-        for n in (8, 16)
-    }
-    return {"runs": runs, "gil_share": g, "process_efficiency": e, "model": model}
+    return {"runs": runs, "gil_share": g, **scaling_model(runs, g)}
 
 
 def cores_section(c: dict | None) -> list[str]:
@@ -318,8 +313,11 @@ def cores_section(c: dict | None) -> list[str]:
         "",
         f"A tracing thread holds the GIL {held} (py-spy --gil). Modelled speed-up over one "
         f"thread, threads by Amdahl's law N / (1 + (N - 1) g), processes as N x the measured "
-        f"efficiency of two ({c['process_efficiency']:.2f}, held constant: optimistic where "
-        "memory bandwidth binds):",
+        f"efficiency of two ({c['process_efficiency']:.2f}, at most 1, held constant: "
+        "optimistic where memory bandwidth binds) until the parent's work per batch (receiving "
+        "a result, adding it to the film, sending the next batch) fills its core, at "
+        f"{c['parent_bound']:.0f}x (one thread's seconds per batch over the parent's CPU "
+        "seconds per batch):",
         "",
         "| cores | threads | processes |",
         "| --- | --- | --- |",
