@@ -385,7 +385,7 @@ def _prepared(wire, settings: dict) -> PreparedScene:
     return PreparedScene(scene_from_wire(unshare(wire)), RenderSettings(**settings))
 
 
-def _traced(prepared: PreparedScene, reply: np.ndarray, message):
+def _traced(prepared: PreparedScene, reply: np.ndarray | None, message):
     """A batch's result as plain fields, its radiance written to slot `slot` of the reply area
     (or sent along if it does not fit), then the slot; or the error to re-raise in the
     parent."""
@@ -395,7 +395,7 @@ def _traced(prepared: PreparedScene, reply: np.ndarray, message):
         # All but the work items, which the parent keeps: a fifth less to send.
         fields = [getattr(res, f.name) for f in dataclasses.fields(res)[2:]]
         n = res.radiance.shape[0]
-        if n <= reply.shape[1]:
+        if reply is not None and n <= reply.shape[1]:
             reply[slot, :n] = res.radiance
             fields[0] = (_IN_REPLY, n)
         return (*map(pack, fields), slot)
@@ -472,8 +472,17 @@ class SharedArrays:
         return value
 
     def new_file(self, shape: tuple, dtype) -> np.memmap:
-        """A zeroed array in a new file of the folder, mapped read-write."""
-        return np.memmap(self._next_path(), np.dtype(dtype), "w+", shape=shape)
+        """A zeroed array in a new file of the folder, mapped read-write. Its space is reserved
+        first where the system can (OSError if there is none): a write to a mapped page of a
+        full /dev/shm would kill the process with SIGBUS instead of raising."""
+        path = self._next_path()
+        size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        with open(path, "wb") as f:
+            if hasattr(os, "posix_fallocate"):
+                os.posix_fallocate(f.fileno(), 0, size)
+            else:
+                f.truncate(size)
+        return np.memmap(path, np.dtype(dtype), "r+", shape=shape)
 
     def _next_path(self) -> str:
         if self.folder is None:
@@ -509,12 +518,19 @@ class ReplyArea:
     the rows out before the slot goes to another batch."""
 
     def __init__(self, shared: SharedArrays, slots: int, capacity: int) -> None:
-        self.array = shared.new_file((slots, capacity, 3), np.float64)
-        self.description = {"path": self.array.filename, "shape": self.array.shape}
+        try:
+            self.array = shared.new_file((slots, capacity, 3), np.float64)
+        except OSError:  # no room (a container's small /dev/shm): results use the connection
+            self.array = None
+        self.description = None
+        if self.array is not None:
+            self.description = {"path": self.array.filename, "shape": self.array.shape}
 
     @staticmethod
-    def mapped(description: dict) -> np.ndarray:
+    def mapped(description: dict | None) -> np.ndarray | None:
         """The worker's view of a reply area (writable: the parent reads what it writes)."""
+        if description is None:
+            return None
         return np.memmap(description["path"], np.float64, "r+", shape=tuple(description["shape"]))
 
     def collect(self, reply: tuple) -> tuple:

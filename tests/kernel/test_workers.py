@@ -130,6 +130,20 @@ def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -
         shared.remove()
 
 
+def test_without_room_for_reply_areas_results_use_the_connection(scene, monkeypatch) -> None:
+    """A full /dev/shm (a container's is 64 MB) leaves no room: the render goes on, the same."""
+    from ember.kernel import workers
+
+    def no_room(self, shape, dtype):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(workers.SharedArrays, "new_file", no_room)
+    settings = RenderSettings(samples=4, threads=2, batch_size=1000, seed=3)
+    by_processes = render(scene, replace(settings, workers="processes"))
+    by_threads = render(scene, replace(settings, workers="threads"))
+    np.testing.assert_array_equal(by_processes.sum, by_threads.sum)
+
+
 def test_a_cancel_ends_the_workers_at_once(scene) -> None:
     settings = RenderSettings(samples=10_000, threads=2, workers="processes", batch_size=1 << 18)
     renderer = Renderer(scene, settings)
