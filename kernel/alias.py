@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .vec import choose
+
 
 @dataclass(frozen=True)
 class AliasTable:
@@ -54,4 +56,4 @@ class AliasTable:
         # Clamp: u just below 1 can round to x == n.
         col = np.minimum(x.astype(np.int64), n - 1)
         frac = x - col
-        return np.where(frac < self.prob[col], col, self.alias[col])
+        return choose(frac < self.prob[col], col, self.alias[col])

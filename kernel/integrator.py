@@ -31,7 +31,7 @@ from .mis import mis_weight
 from .prepare import PreparedScene
 from .sampler import unit_f32
 from .state import BOUNCE, THROUGH, PathState, SurfaceInteraction, count_of
-from .vec import ALL, F32, dot, gather, max3, normalize, scatter, scatter_add, select
+from .vec import ALL, F32, choose, dot, gather, max3, normalize, scatter, scatter_add, select
 
 # Largest sample value kept: squares up to 1e200 summed over 1e100 samples stay finite (film.py).
 # Radiance is at most 1e30 (scene.MAX_RADIANCE); NaN fails the comparison and is dropped too.
@@ -100,7 +100,15 @@ class Outputs:
             contribution = contribution * np.minimum(1.0, limit / np.maximum(total, 1e-300))
         scatter_add(self.radiance, item, contribution)
 
-    def count(self, kind: str, item: np.ndarray) -> None:
+    def count(self, kind: str, item: np.ndarray, where: np.ndarray | None = None) -> None:
+        """One ray of `kind` for each of the items (the ones `where` is True for, if given).
+        The mask indexes only when the rays per item are kept: indexing by a mask that changes
+        from lane to lane costs 4.5 ns an element, counting it 0.04 (numpy 2.5)."""
+        if where is not None:
+            self.rays[kind] += int(np.count_nonzero(where))
+            if self.cost is not None:
+                self.cost[item[np.flatnonzero(where)]] += 1.0
+            return
         self.rays[kind] += item.shape[0]
         if self.cost is not None:
             self.cost[item] += 1.0
@@ -174,11 +182,11 @@ def camera_paths(ps, pixel, seeds, rev, start: int, k: int, out: Outputs) -> Pat
 def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
     """Advance every live path by one vertex; returns the paths that go on."""
     bounced = paths.depth > 0
-    out.count("bounce", paths.item[bounced])
+    out.count("bounce", paths.item, bounced)
     prim, t, b1, b2 = ps.accel.intersect(paths.o, paths.d, paths.tmax)
     hit = prim >= 0
     travelled = surface.travelled(paths) if ps.has_transparency else None
-    add_light_hits(ps, paths, np.where(hit, t, paths.tmax), out, travelled)
+    add_light_hits(ps, paths, choose(hit, t, paths.tmax), out, travelled)
     missed = np.flatnonzero(~hit)
     add_escaped(ps, paths, missed, out)
     si = surface_interaction(ps, paths, np.flatnonzero(hit), prim, t, b1, b2)
@@ -433,7 +441,7 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
     if pass_only is not None:
         f[:, pass_only] = 0
     usable = ls.valid & (max3(f) > 0)
-    out.count("shadow", si.item[usable])
+    out.count("shadow", si.item, usable)
     if ps.has_transparency:
         origin, direction, tmax = shadow_rays(ps, si, ls, usable)
         through = surface.shadow_transmittance(ps, origin, direction, tmax, si.counts, usable)
@@ -441,7 +449,7 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
         unblocked = usable & (max3(through) > 0)
     else:
         unblocked = usable & shadow_rays_clear(ps, si, ls, usable)
-    w = np.where(unblocked, 1 / ls.pdf, 0).astype(F32)
+    w = choose(unblocked, 1 / ls.pdf, 0).astype(F32)
     if ps.settings.strategy == "mis":
         w *= np.where(ls.is_delta, F32(1), mis_weight(ls.pdf, pdf_bsdf, ps.mis_power))
     out.add(si.item, si.beta * f * ls.le * w, bounce_of(si, ALL))
@@ -485,7 +493,7 @@ def shadow_rays(ps: PreparedScene, si, ls, usable: np.ndarray):
     to_light = np.where(finite, si.p + ls.wi * ls.dist - origin, ls.wi)
     direction, length = normalize(to_light)
     tmax = np.where(finite, length * (1 - SHADOW_SHORTEN) - ls.target_offset, DISTANT)
-    tmax = np.where(usable, np.maximum(tmax, 0), -1)
+    tmax = choose(usable, np.maximum(tmax, 0), -1)
     return origin, direction, tmax
 
 

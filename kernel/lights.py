@@ -35,7 +35,7 @@ from .sampling import (
     square_to_uniform_cone,
     square_to_uniform_sphere,
 )
-from .vec import ALL, F32, dot, frame, gather, normalize, scatter, select
+from .vec import ALL, F32, choose, dot, frame, gather, normalize, scatter, select
 
 KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD, KIND_ENVIRONMENT = 0, 1, 2, 3, 4
 # Solid-angle sampling of triangles where they subtend between these (sr): below, area sampling
@@ -210,7 +210,7 @@ class TriangleEmitters:
             if every:
                 pdf = pmf / omega
             else:
-                pdf = np.where(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
+                pdf = choose(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
         ok &= np.isfinite(pdf) & (pdf > 0) & np.isfinite(dist)
         offset = g[self.OFFSET] / np.maximum(np.abs(cos_l), F32(1e-2))
         radiance = gather(self.radiance, idx)
@@ -242,9 +242,9 @@ class TriangleEmitters:
             w, t, om = self._spherical_samples(
                 select(p, lanes), select(p0, lanes), select(ng, lanes), select(u, lanes), sph[1]
             )
-            scatter(wi, lanes, np.where(use, w, select(wi, lanes)))
-            dist[lanes] = np.where(use, t, dist[lanes])
-            omega[lanes] = np.where(use, om, 1)
+            scatter(wi, lanes, choose(use, w, select(wi, lanes)))
+            dist[lanes] = choose(use, t, dist[lanes])
+            omega[lanes] = choose(use, om, 1)
         return wi, dist, omega
 
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .vec import cross, dot
+from .vec import choose, cross, dot
 
 INV_PI = 1.0 / np.pi
 INV_2PI = 0.5 / np.pi
@@ -30,9 +30,9 @@ def _concentric_disk_into(u: np.ndarray, out: np.ndarray) -> np.ndarray:
     ax, ay = a[0], a[1]
     use_x = np.abs(ax) > np.abs(ay)
     # Both zero would divide by zero; r = 0 there anyway.
-    r = np.where(use_x, ax, ay)
-    ratio = np.where(use_x, ay, ax) / np.where(r == 0, 1, r)
-    theta = np.where(use_x, ratio * (np.pi / 4), np.pi / 2 - ratio * (np.pi / 4))
+    r = choose(use_x, ax, ay)  # use_x changes from sample to sample: no np.where
+    ratio = choose(use_x, ay, ax) / choose(r == 0, 1, r)
+    theta = choose(use_x, ratio * (np.pi / 4), np.pi / 2 - ratio * (np.pi / 4))
     theta = theta.astype(u.dtype, copy=False)
     np.cos(theta, out=out[0])
     out[0] *= r

@@ -113,6 +113,32 @@ def scatter_add(dst: np.ndarray, lanes: np.ndarray, src: np.ndarray) -> None:
         dst[k][lanes] += src[k]
 
 
+def choose(cond: np.ndarray, a, b) -> np.ndarray:
+    """np.where(cond, a, b) for an (N,) cond, bit for bit, without a branch per element.
+    np.where branches, and on a mask that changes from lane to lane (a sampled choice, a blocked
+    shadow ray) it mispredicts about every other element: 3.9 ns an element at 32k lanes,
+    against 0.6 for these bitwise passes (numpy 2.5; on a mask of long runs np.where is 0.5).
+    Below CHOOSE_MIN lanes, or for other than 4- or 8-byte numbers, np.where is used: the
+    passes' fixed cost (a few microseconds) is more than its mispredictions there."""
+    if cond.shape[0] < CHOOSE_MIN:
+        return np.where(cond, a, b)
+    dtype = np.result_type(a, b)  # before asarray: Python scalars take the arrays' type
+    if dtype.itemsize not in (4, 8) or dtype.kind not in "fiu":
+        return np.where(cond, a, b)
+    bits = np.dtype(f"u{dtype.itemsize}")
+    a_bits = np.asarray(a, dtype).view(bits)
+    b_bits = np.asarray(b, dtype).view(bits)
+    mask = cond.astype(bits)
+    np.negative(mask, out=mask)  # 1 -> all ones (unsigned wrap-around), 0 -> 0
+    out = np.bitwise_xor(a_bits, b_bits)  # (N,) or (k, N): cond broadcasts along N
+    out &= mask
+    out ^= b_bits
+    return out.view(dtype)
+
+
+CHOOSE_MIN = 4096
+
+
 def max3(a: np.ndarray) -> np.ndarray:
     """(N,) largest of the three rows."""
     return np.maximum(np.maximum(a[0], a[1]), a[2])
