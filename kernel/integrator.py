@@ -5,8 +5,8 @@ ch. 15's wavefront design); lanes freed by finished paths are refilled with new 
 every bounce runs at near full width. Per bounce:
 
     intersect -> lights the ray passed (area, sphere and disk lights) -> escaped rays (world,
-    suns) -> surface interaction -> surface emission -> NEE (one shadow-ray query) -> BSDF
-    sampling -> Russian roulette -> compaction
+    suns) -> which paths go on (bounce limits, Russian roulette) -> surface interaction ->
+    surface emission -> NEE (one shadow-ray query) -> BSDF sampling
 
 The MIS estimator is Veach's one-sample-per-technique combination (thesis ch. 9, eq. 9.2, power
 or balance heuristic, mis.py); delta lobes and delta lights take weight 1. Bounce counting
@@ -189,17 +189,43 @@ def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
     add_light_hits(ps, paths, choose(hit, t, paths.tmax), out, travelled)
     missed = np.flatnonzero(~hit)
     add_escaped(ps, paths, missed, out)
-    si = surface_interaction(ps, paths, np.flatnonzero(hit), prim, t, b1, b2)
-    record_first_hit(ps, si, out)
-    add_surface_emission(ps, paths, si, out, travelled)
-    surface.add_holdouts(ps, si, out)
-    si, pass_only = russian_roulette(ps, si)
+    # Which vertices go on is decided from the path data and the hit's material alone, so the
+    # interaction is gathered once, for those that go on (and, apart, for the ending ones that
+    # emission, the passes or holdouts read), and nothing is compacted after it.
+    lanes = np.flatnonzero(hit)
+    fate = vertex_fate(ps, paths, lanes, prim)
+    going = lanes if fate.go is None else lanes.take(fate.go)
+    si = surface_interaction(ps, paths, going, prim, t, b1, b2)
+    ending = None if fate.go is None else _ending(ps, paths, out, lanes.take(fate.end), prim)
+    found = [si]
+    if ending is not None:
+        found.append(surface_interaction(ps, paths, ending, prim, t, b1, b2))
+    for s in found:
+        record_first_hit(ps, s, out)
+        add_surface_emission(ps, paths, s, out, travelled)
+        surface.add_holdouts(ps, s, out)
+    fate.divide_survivors(si)
     shading = surface.shading_of(ps, si)
     if out.features is not None:
         out.features.record(ps.kinds_present, si, shading)
     if ps.do_nee:
-        next_event(ps, si, out, shading, pass_only)
-    return sample_bsdf(ps, paths, si, shading, pass_only)
+        next_event(ps, si, out, shading, fate.pass_only)
+    return sample_bsdf(ps, paths, si, shading, fate.pass_only)
+
+
+def _ending(ps: PreparedScene, paths: PathState, out: Outputs, lanes, prim):
+    """The lanes among those whose path ends at this vertex that a stage still reads: hits
+    on emitters, the camera's hits when the depth or normal pass is kept, any with holdouts
+    in the scene (None: none)."""
+    if ps.has_holdout:
+        return lanes if lanes.size else None
+    read = np.zeros(lanes.size, bool)
+    if ps.has_mesh_emitters:
+        read |= gather(ps.entry_of_prim, prim[lanes]) >= 0
+    if out.depth is not None or out.normal is not None:
+        read |= paths.depth[lanes] == 0
+    kept = lanes[read]
+    return kept if kept.size else None
 
 
 def add_light_hits(ps: PreparedScene, paths: PathState, t_surface, out: Outputs,
@@ -387,40 +413,71 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
     out.add(select(si.item, sel), select(si.beta, sel) * le * w, bounce_of(si, sel))
 
 
-def russian_roulette(ps: PreparedScene, si: SurfaceInteraction):
-    """(si, pass_only): the interactions whose paths go on past this vertex: those within the
-    bounce limits (beyond them a vertex only collects emission, or passes straight through
-    its transparency: `pass_only`, None without transparency; Cycles counts bounces the same
-    way, surface.py), at a surface that reflects, that survive Russian roulette. Roulette (PBRT
-    4e section 14.1.6), from vertex rr_min_depth on, before the vertex is shaded as in Cycles
-    (path_state.h): survive with q = min(1, max(beta)) (PBRT's rule) or min(1, sqrt(max(beta)))
-    (Cycles'), the survivors' throughput divided by q."""
-    st = ps.settings
-    # Within the limits, and not at a black surface (an emitter of albedo 0, say): its NEE and
-    # BSDF sample would be 0.
-    within = ps.within_limits(si.counts)
-    go_on = within & (max3(si.albedo) > 0)
-    pass_only = None
-    if ps.has_transparency:
-        pass_only = ~within & gather(ps.transparent_material, si.mat)
-        pass_only &= (si.counts & surface.TERMINATE) == 0
-        go_on |= pass_only
-    if st.russian_roulette:
-        judged = np.flatnonzero(go_on & (si.depth >= st.rr_min_depth))
-        if judged.size:
-            beta = max3(gather(si.beta, judged))
-            q = np.minimum(np.sqrt(beta) if st.rr_rule == "cycles" else beta, 1.0)
-            set_id = samples.bounce_set(si.depth[judged], samples.ROULETTE)
-            u = ps.sampler.draw(si.seed[judged], si.rev[judged], set_id, 1)[0]
-            survive = u < q
+@dataclass
+class VertexFate:
+    """Which hit lanes go on past this vertex and how their throughput changes there.
+
+    go, end: positions among the bounce's hit lanes of those that go on and of those whose
+    path ends here (None: all go on); pass_only: (K,) bool over the lanes that go on, those
+    that only pass straight through their transparency (None without transparency);
+    survivors: (positions among the lanes that go on, Russian roulette probability q) of the
+    paths roulette kept, whose throughput is divided by q once this vertex's emission has
+    been added."""
+
+    go: np.ndarray | None
+    end: np.ndarray | None
+    pass_only: np.ndarray | None
+    survivors: tuple[np.ndarray, np.ndarray] | None
+
+    def divide_survivors(self, si: SurfaceInteraction) -> None:
+        if self.survivors is not None:
+            pos, q = self.survivors
             # In place: nothing reads this bounce's throughput again (it may be the PathState's
             # own array when every lane hit).
-            scatter(si.beta, judged, gather(si.beta, judged) / np.where(survive, q, 1.0))
+            scatter(si.beta, pos, gather(si.beta, pos) / q)
+
+
+def vertex_fate(ps: PreparedScene, paths: PathState, lanes: np.ndarray, prim) -> VertexFate:
+    """The fate of the paths whose rays hit, `lanes` of paths (prim: the bounce's hits): they go
+    on within the bounce limits (beyond them a vertex only collects emission, or passes straight
+    through its transparency: `pass_only`; Cycles counts bounces the same way, surface.py), at a
+    surface that reflects, if they survive Russian roulette. Roulette (PBRT 4e section 14.1.6),
+    from vertex rr_min_depth on, before the vertex is shaded as in Cycles (path_state.h):
+    survive with q = min(1, max(beta)) (PBRT's rule) or min(1, sqrt(max(beta))) (Cycles')."""
+    st = ps.settings
+    mat = gather(ps.material, prim[lanes])
+    counts = paths.counts[lanes]
+    within = ps.within_limits(counts)
+    # Not at a black surface (an emitter of albedo 0, say): its NEE and BSDF sample would be 0.
+    go_on = within & gather(ps.reflects, mat)
+    pass_only = None
+    if ps.has_transparency:
+        pass_only = ~within & gather(ps.transparent_material, mat)
+        pass_only &= (counts & surface.TERMINATE) == 0
+        go_on |= pass_only
+    judged = survive = q = None
+    if st.russian_roulette:
+        depth = paths.depth[lanes]
+        judged = np.flatnonzero(go_on & (depth >= st.rr_min_depth))
+        if judged.size:
+            path = lanes[judged]
+            beta = max3(gather(paths.beta, path))
+            q = np.minimum(np.sqrt(beta) if st.rr_rule == "cycles" else beta, 1.0)
+            set_id = samples.bounce_set(depth[judged], samples.ROULETTE)
+            u = ps.sampler.draw(paths.seed[path], paths.rev[path], set_id, 1)[0]
+            survive = u < q
             go_on[judged] = survive
-    if go_on.all():
-        return si, pass_only
-    keep = np.flatnonzero(go_on)
-    return si.take(keep), None if pass_only is None else pass_only[keep]
+    every = bool(go_on.all())
+    survivors = None
+    if judged is not None and judged.size and survive.any():
+        pos = judged[survive] if every else (np.cumsum(go_on) - 1)[judged[survive]]
+        survivors = (pos, q[survive])
+    if every:
+        return VertexFate(None, None, pass_only, survivors)
+    # Index arrays, not masks: a mask that changes from lane to lane indexes at 4.5 ns an element.
+    go = np.flatnonzero(go_on)
+    pass_only = None if pass_only is None else pass_only.take(go)
+    return VertexFate(go, np.flatnonzero(~go_on), pass_only, survivors)
 
 
 def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=None,

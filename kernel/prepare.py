@@ -30,7 +30,7 @@ from .settings import RenderSettings
 from .surface import limits_for
 from .texture_nodes import SceneTextures
 from .textures import image_peak, srgb_to_linear
-from .vec import F32
+from .vec import F32, max3
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,7 @@ class PreparedScene:
         self.kinds_present = sorted({int(k) for k in self.kind[used]}) or [0]
         self.has_mirror = MATERIAL_MIRROR in self.kinds_present
         self._prepare_closures(mats)
+        self.reflects = max3(self.albedo) > 0  # per material: not a black surface
         self.emission_texture = mats.emission_texture.astype(np.int64)
         textured_closures = self.closures is not None and self.closures.textured
         textured_emission = bool((self.emission_texture[used] >= 0).any()) if used.size else False
