@@ -338,10 +338,18 @@ def _accept(server: socket.socket, key: bytes, procs) -> Connection:
         codes = [p.poll() for p in procs]
         raise RuntimeError(f"Ember: worker processes failed to start (exit codes {codes})") from exc
     sock.settimeout(None)
+    _no_delay(sock)
     conn = Connection(sock.detach())
     deliver_challenge(conn, key)
     answer_challenge(conn, key)
     return conn
+
+
+def _no_delay(sock: socket.socket) -> None:
+    """Send small messages at once (TCP_NODELAY). With Nagle's algorithm a batch's few hundred
+    bytes waited for the ACK of the message before, which Linux delays up to 40 ms: every
+    render's first batches reached the workers 40 ms late (measured), replies too."""
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 RELEASED = "released"  # a worker's reply to "release"
@@ -351,6 +359,8 @@ def serve(address, key: bytes) -> None:
     """A worker's loop: a scene, its batches, a release; again for the next render, until told
     to stop, the parent leaves or IDLE_SECONDS pass without a message."""
     conn = Client(address, authkey=key)
+    with socket.socket(fileno=os.dup(conn.fileno())) as sock:  # the same socket, one more fd
+        _no_delay(sock)
     prepared = reply = None
     try:
         while conn.poll(IDLE_SECONDS):
