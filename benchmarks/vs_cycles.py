@@ -21,7 +21,8 @@ so (t relMSE)_Ember / (t relMSE)_Cycles is the ratio of their times to any equal
 Kernel speed: Ember kernel renders of each scene (--kernel-spp, by default the timed renders'
 sample count; the film keeps what the timed F12 renders' view layer asks for) record every ray
 query; the same queries replayed through raw Embree on the same threads give the ray-casting
-share of the kernel's time. Both are the fastest of --kernel-repeats, as the timed renders are.
+share of the kernel's time. The two run in turns, --kernel-repeats rounds; the share is given
+from the fastest of each and as the median of the rounds' ratios.
 
 The report (README.md and results.json) goes to --out; references are cached under
 .cache/ember-bench/ keyed by scene, resolution, settings and the bpy version.
@@ -159,19 +160,13 @@ def paired_ratio(ember: dict, cycles: dict) -> float:
 
 
 def kernel_speed(name: str, args, layout: FilmLayout) -> dict:
-    """The kernel's rays/s and raw Embree's on the same recorded rays, args.threads each, the
-    fastest of args.kernel_repeats each (the machine is shared: a render's time moves by 20%
-    between runs)."""
+    """The kernel's rays/s and raw Embree's on the same recorded rays, args.threads each, in
+    turns (a kernel render, then the replay), args.kernel_repeats rounds: the fastest of each,
+    and the median over rounds of their ratio (the machine is shared: a load burst slows both
+    of a round, and a render's time moves by 20% between runs)."""
     scene = SCENES[name](args.resolution)
     settings = RenderSettings(samples=args.kernel_spp, threads=args.threads,
                               max_bounces=args.bounces)  # fmt: skip
-    stats = []
-    for _ in range(args.kernel_repeats):
-        timed = Renderer(scene, settings, layout=layout)
-        for _ in timed.passes():
-            pass
-        stats.append(timed.film.stats)
-    st = min(stats, key=lambda s: s["seconds"])
     # Recording needs the queries in this process: threads (the rays are the same either way).
     recorded = Renderer(scene, replace(settings, workers="threads"), layout=layout)
     records: list = []
@@ -180,20 +175,28 @@ def kernel_speed(name: str, args, layout: FilmLayout) -> dict:
         pass
     accel = recorded.prepared.accel
     n_rays = sum(r[1].shape[0] for r in records)
-    raw = np.inf
+    stats, raw = [], []
     for _ in range(args.kernel_repeats):
+        timed = Renderer(scene, settings, layout=layout)
+        for _ in timed.passes():
+            pass
+        stats.append(timed.film.stats)
         t0 = time.perf_counter()
         with ThreadPoolExecutor(args.threads) as pool:
             list(pool.map(lambda r: accel.replay(*r), records))
-        raw = min(raw, time.perf_counter() - t0)
+        raw.append(time.perf_counter() - t0)
+    st = min(stats, key=lambda s: s["seconds"])
+    kernel_all = [s["seconds"] for s in stats]
     return {
         "kernel_seconds": st["seconds"],
-        "kernel_seconds_all": [s["seconds"] for s in stats],
+        "kernel_seconds_all": kernel_all,
+        "embree_seconds_all": raw,
         "samples_per_second": st["samples_per_second"],
         "rays_per_second": st["rays_per_second"],
         "rays_per_sample": st["rays_total"] / st["samples"],
-        "embree_rays_per_second": n_rays / raw,
-        "embree_share": raw / st["seconds"],
+        "embree_rays_per_second": n_rays / min(raw),
+        "embree_share": min(raw) / st["seconds"],
+        "embree_share_paired": float(np.median(np.array(raw) / np.array(kernel_all))),
     }
 
 
@@ -222,7 +225,8 @@ def run_scene(name: str, args, work: Path) -> dict:
         f"{out['time_to_equal_error_ratio']:.2f}x Cycles' (rounds' median "
         f"{out['time_to_equal_error_paired']:.2f}x); kernel "
         f"{out['kernel']['rays_per_second'] / 1e6:.2f} M rays/s = "
-        f"{out['kernel']['embree_share']:.0%} of raw Embree",
+        f"{out['kernel']['embree_share']:.0%} of raw Embree (rounds' median "
+        f"{out['kernel']['embree_share_paired']:.0%})",
         flush=True,
     )
     return out
@@ -239,16 +243,17 @@ def write_report(results: dict, args, out: Path) -> None:
         f"{args.spp} spp, {args.bounces} bounces, {args.threads} threads, fastest of "
         f"{args.repeats} renders each; errors against a {args.reference_spp}-spp Cycles "
         f"reference; kernel speed and cores from kernel renders of {args.kernel_spp} spp "
-        f"(fastest of {args.kernel_repeats}, with the passes the F12 renders keep). "
-        "Lower is better everywhere but in the last two columns. Time to equal error: "
+        f"(with the passes the F12 renders keep; kernel and raw Embree in turns, "
+        f"{args.kernel_repeats} rounds: the fastest of each, then the rounds' median). "
+        "Lower is better everywhere but in the last three columns. Time to equal error: "
         "(t relMSE) of Ember over Cycles', from each one's fastest render and mean relMSE; "
         "then from the renders taken in the same round (the median over rounds of their "
         "times' ratio), which a load burst on the machine hardly moves.",
         "",
         "| scene | Ember s | Ember relRMSE | Cycles s | Cycles relRMSE | relRMSE ratio | "
         "time to equal error / Cycles' | the same, median of rounds | kernel M rays/s | "
-        "share of raw Embree |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "share of raw Embree | the same, median of rounds |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in results["scenes"].items():
         e, c, k = r["ember"], r[r["cycles_best"]], r["kernel"]
@@ -258,7 +263,7 @@ def write_report(results: dict, args, out: Path) -> None:
             f"{c['seconds']:.2f} ({tree}) | {c['rel_rmse']:.4f} | {r['rel_rmse_ratio']:.2f} | "
             f"**{r['time_to_equal_error_ratio']:.2f}x** | "
             f"{r['time_to_equal_error_paired']:.2f}x | {k['rays_per_second'] / 1e6:.2f} | "
-            f"{k['embree_share']:.0%} |"
+            f"{k['embree_share']:.0%} | {k['embree_share_paired']:.0%} |"
         )
     lines += [
         "",
@@ -348,8 +353,8 @@ def parse_args(argv):
     ap.add_argument(
         "--kernel-repeats",
         type=int,
-        default=3,
-        help="kernel renders and raw Embree replays per scene (the fastest counts)",
+        default=5,
+        help="rounds of a kernel render and a raw Embree replay per scene, taken in turns",
     )
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "vs_cycles")
     ap.add_argument("--quick", action="store_true", help="64 px, 1024-spp reference: a smoke run")
