@@ -1,13 +1,13 @@
 """The wavefront's data: live paths (PathState) and the surfaces they hit (SurfaceInteraction).
 
 Both are structures of arrays (vec.py layout) over N lanes, one path each. A bounce reads the
-paths, gathers the ones that hit a surface into a SurfaceInteraction together with their path
-data (throughput, work item, sampler keys, depth), and builds the next bounce's PathState from
-the interactions that go on: a path's data moves once per bounce, by one gather, and nothing is
-scattered back. Finished lanes are refilled with new camera paths (integrator.py), so each bounce
-runs at near full width. Geometry and directions are float32; throughput is float64 (with the
-radiance it multiplies, it keeps noise-free estimators exact to float64 rounding: the furnace
-tests hold to 1e-12).
+paths, decides which of those that hit a surface go on (integrator.vertex_fate), gathers them
+into a SurfaceInteraction together with their path data (throughput, work item, sampler keys,
+depth), and builds the next bounce's PathState from it: a path's data moves once per bounce,
+by one gather, and nothing is scattered back. Finished lanes are refilled with new camera
+paths (integrator.py), so each bounce runs at near full width. Geometry and directions are
+float32; throughput is float64 (with the radiance it multiplies, it keeps noise-free
+estimators exact to float64 rounding: the furnace tests hold to 1e-12).
 """
 
 from __future__ import annotations
