@@ -31,16 +31,17 @@ SCENES = {
     "cornell_small": lambda res: scenes.cornell_box("small", res),
     "emissive_room": lambda res: scenes.emissive_room(res),
 }
+BOUNCES = 8  # of the throughput renders: enough for the Cornell box's paths, quicker than 64
 # The process py-spy samples: batches of one thread, for a fixed time.
 TRACER = """
 import sys, time
 import numpy as np
-from ember.benchmarks.threads import SCENES
+from ember.benchmarks.threads import BOUNCES, SCENES
 from ember.kernel import RenderSettings
 from ember.kernel.integrator import trace_batch
 from ember.kernel.prepare import PreparedScene
 scene, res, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-ps = PreparedScene(SCENES[scene](res), RenderSettings(samples=64, max_bounces=8))
+ps = PreparedScene(SCENES[scene](res), RenderSettings(samples=64, max_bounces=BOUNCES))
 n = res * res
 flat = np.arange(2 * n)
 end = time.perf_counter() + seconds
@@ -54,7 +55,8 @@ def throughput(scene, threads: int, workers: str, spp: int) -> dict:
     and the CPU seconds of this process (with worker processes: the parent's own work)."""
     best = None
     for _ in range(2):
-        settings = RenderSettings(samples=spp, threads=threads, workers=workers, max_bounces=8)
+        settings = RenderSettings(samples=spp, threads=threads, workers=workers,
+                                  max_bounces=BOUNCES)  # fmt: skip
         renderer = Renderer(scene, settings)
         t0, cpu0 = time.perf_counter(), time.process_time()
         for _ in renderer.passes():

@@ -46,6 +46,7 @@ import numpy as np
 
 from ember.benchmarks.convergence import CACHE, REPO, Reference, relative_mse
 from ember.benchmarks.cycles_compare import configure_cycles, configure_ember, render_exr
+from ember.benchmarks.threads import BOUNCES as CORES_BOUNCES
 from ember.benchmarks.threads import SCENES, gil_share, scaling_model, throughput
 from ember.engine.result import film_layout
 from ember.examples import cornell_box
@@ -150,13 +151,18 @@ def summary(runs: list) -> dict:
     }
 
 
+def median_ratio(a: list, b: list) -> float:
+    """The median over rounds of a[k] / b[k], two timings taken in the same round: a load
+    burst on the shared machine slows both, so it hardly moves this, where the fastest of each
+    can pair one's lucky round with the other's slow ones."""
+    return float(np.median(np.array(a) / np.array(b)))
+
+
 def paired_ratio(ember: dict, cycles: dict) -> float:
     """Time to equal error from the renders taken in turns: the median over rounds of Ember's
-    time over Cycles' in the same round, times the ratio of their mean relMSEs. A load burst
-    on the shared machine slows both renders of a round, so it hardly moves this; the fastest
-    of each (the main figure) can pair one engine's lucky render with the other's slow ones."""
-    rounds = np.array(ember["seconds_all"]) / np.array(cycles["seconds_all"])
-    return float(np.median(rounds) * ember["rel_mse"] / cycles["rel_mse"])
+    time over Cycles' (median_ratio), times the ratio of their mean relMSEs."""
+    rounds = median_ratio(ember["seconds_all"], cycles["seconds_all"])
+    return rounds * ember["rel_mse"] / cycles["rel_mse"]
 
 
 def kernel_speed(name: str, args, layout: FilmLayout) -> dict:
@@ -196,7 +202,7 @@ def kernel_speed(name: str, args, layout: FilmLayout) -> dict:
         "rays_per_sample": st["rays_total"] / st["samples"],
         "embree_rays_per_second": n_rays / min(raw),
         "embree_share": min(raw) / st["seconds"],
-        "embree_share_paired": float(np.median(np.array(raw) / np.array(kernel_all))),
+        "embree_share_paired": median_ratio(raw, kernel_all),
     }
 
 
@@ -242,9 +248,10 @@ def write_report(results: dict, args, out: Path) -> None:
         f"commit {results['commit']}, bpy {results['bpy']}. {args.resolution}x{args.resolution}, "
         f"{args.spp} spp, {args.bounces} bounces, {args.threads} threads, fastest of "
         f"{args.repeats} renders each; errors against a {args.reference_spp}-spp Cycles "
-        f"reference; kernel speed and cores from kernel renders of {args.kernel_spp} spp "
-        f"(with the passes the F12 renders keep; kernel and raw Embree in turns, "
-        f"{args.kernel_repeats} rounds: the fastest of each, then the rounds' median). "
+        f"reference; kernel speed from kernel renders of {args.kernel_spp} spp with the "
+        f"passes the F12 renders keep (kernel and raw Embree in turns, {args.kernel_repeats} "
+        "rounds: the fastest of each, then the rounds' median), cores from kernel renders of "
+        f"{args.kernel_spp} spp, {CORES_BOUNCES} bounces, with every pass. "
         "Lower is better everywhere but in the last three columns. Time to equal error: "
         "(t relMSE) of Ember over Cycles', from each one's fastest render and mean relMSE; "
         "then from the renders taken in the same round (the median over rounds of their "

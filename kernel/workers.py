@@ -532,9 +532,8 @@ class ReplyArea:
             self.array = shared.new_file((slots, capacity, 3), np.float64)
         except OSError:  # no room (a container's small /dev/shm): results use the connection
             self.array = None
-        self.description = None
-        if self.array is not None:
-            self.description = {"path": self.array.filename, "shape": self.array.shape}
+        a = self.array
+        self.description = None if a is None else {"path": a.filename, "shape": a.shape}
 
     @staticmethod
     def mapped(description: dict | None) -> np.ndarray | None:
