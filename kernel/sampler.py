@@ -221,8 +221,8 @@ class Sampler:
         y = owen_reversed(rev_sample, seed ^ _INDEX_SALT)
         index = (y >> _U(32 - self.index_bits)).astype(np.intp) if self.index_bits else 0 * y
         for d in range(dims):
-            out[d] = owen_reversed(_take(self.table[d], index), seed ^ _DIM_SALTS[d])
-        return out
+            np.take(self.table[d], index, out=out[d], mode="wrap")
+        return owen_reversed(out, seed ^ _DIM_SALTS[:dims, None])  # every dimension at once
 
 
 def unit_f32(bits: np.ndarray) -> np.ndarray:
