@@ -56,6 +56,11 @@ class Triangles:
 
         return Triangles(rows(p0), rows(e1), rows(e2), rows(ng), offset.astype(F32), 0.5 * norm)
 
+    def take(self, index: np.ndarray) -> Triangles:
+        """The triangles `index`, in that order."""
+        rows = (a[:, index] for a in (self.p0, self.e1, self.e2, self.ng))
+        return Triangles(*rows, self.offset[index], self.area[index])
+
     def point(self, prim: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
         """(3, N) float32 points of triangles `prim` at barycentrics (b1, b2): relative to
         the triangle, so a point is within a few ulp of its largest corner of the plane."""

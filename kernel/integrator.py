@@ -276,7 +276,7 @@ def _area_light_hits(ps, paths, t_surface, camera, out, travelled) -> None:
     entry = ps.entry_of_light_prim[lp]
     dist = lt[lanes] if travelled is None else lt[lanes] + travelled[lanes]
     ok = solid_angle_ok(bounce_of(paths, lanes) - 1)  # the vertex the ray left
-    pdf = ps.lights.triangles.pdf(entry, gather(paths.prev_p, lanes), dist, cos_l, ok)
+    pdf = ps.lights.surface_pdf(entry, gather(paths.prev_p, lanes), dist, cos_l, ok)
     # One-sided: light leaves the right-hand normal's side only. Blender lights are hidden from
     # camera rays unless visible_camera is on.
     visible = (cos_l > 0) & (~camera[lanes] | ps.light_camera_visible[lp])
@@ -400,7 +400,7 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
     t = select(si.t, sel)
     dist = t if travelled is None else t + travelled[lanes]
     ok = solid_angle_ok(bounce_of(paths, lanes) - 1)  # the vertex the ray left
-    pdf = ps.lights.triangles.pdf(select(entry, sel), gather(paths.prev_p, lanes), dist, cos_o,
+    pdf = ps.lights.surface_pdf(select(entry, sel), gather(paths.prev_p, lanes), dist, cos_o,
                                   ok)  # fmt: skip
     w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
     mat = select(si.mat, sel)

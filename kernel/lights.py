@@ -35,9 +35,9 @@ from .sampling import (
     square_to_uniform_cone,
     square_to_uniform_sphere,
 )
-from .vec import ALL, F32, choose, dot, frame, gather, normalize, scatter, select
+from .vec import ALL, F32, choose, columns, dot, frame, gather, normalize, scatter, select
 
-KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD, KIND_ENVIRONMENT = 0, 1, 2, 3, 4
+KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD, KIND_ENVIRONMENT, KIND_RECTANGLE = range(6)
 # Solid-angle sampling of triangles where they subtend between these (sr): below, area sampling
 # is about as good and Arvo's trigonometry loses precision in float32 (sampling.py); near a
 # hemisphere the warp degenerates (pbrt-v4 Triangle::MaxSphericalSampleArea). pbrt's lower
@@ -117,6 +117,75 @@ def _same_layout(value, field: np.ndarray) -> bool:
     return value.shape == field.shape and value.dtype == field.dtype
 
 
+def solid_angle_lanes(may: bool, p, p0, ng, extent2, solid_angle_ok, subtended,
+                      max_omega: float = MAX_SPHERICAL_AREA):  # fmt: skip
+    """Which lanes sample a planar emitter by solid angle, (N,) bool, and what `subtended`
+    computed for the lanes considered: (lanes, geometry), or None. As Cycles
+    (light/triangle.h, triangle_light_sample), an emitter is considered only where it is large
+    for its distance (extent2, its longest extent^2, > SPHERICAL_NEARNESS x the distance to
+    its plane^2): farther away 1/d^2 hardly varies over it, and area sampling is as good at a
+    third of the cost; it is used where its solid angle lies in [MIN_SPHERICAL_AREA, max_omega].
+    When most lanes are near, all are computed (cheaper than gathering the near ones).
+    subtended(lanes) -> (geometry, (K,) solid angle); may: can any lane use solid angle."""
+    n = p.shape[1]
+    spherical = np.zeros(n, bool)
+    if not may:
+        return spherical, None
+    plane = dot(p - p0, ng)
+    near = extent2 > SPHERICAL_NEARNESS * plane * plane
+    if solid_angle_ok is not None:
+        near &= solid_angle_ok
+    count = int(np.count_nonzero(near))
+    if count == 0:
+        return spherical, None
+    lanes = ALL if count > n // 2 else np.flatnonzero(near)
+    geometry, omega = subtended(lanes)
+    spherical[lanes] = select(near, lanes) & (omega > MIN_SPHERICAL_AREA) & (omega < max_omega)
+    return spherical, (lanes, geometry)
+
+
+def surface_sample_pdf(wi, dist, omega, spherical, ng, two_sided, area, pmf, offset):
+    """(pdf, valid, shadow-ray target offset) of samples on planar emitters: pmf / omega in
+    the `spherical` lanes (None: all), the area pdf pmf d^2 / (cos_l A) elsewhere. A light
+    seen edge-on has pdf -> inf and contribution -> 0: rejected, not divided by 0."""
+    cos_l = -dot(wi, ng)
+    facing = np.where(two_sided > 0, np.abs(cos_l), cos_l)
+    ok = (dist > 0) & (facing > 0)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        if spherical is None:
+            pdf = pmf / omega
+        else:
+            pdf = choose(spherical, pmf / omega, pmf * dist * dist / (facing * area))
+    ok &= np.isfinite(pdf) & (pdf > 0) & np.isfinite(dist)
+    return pdf, ok, offset / np.maximum(np.abs(cos_l), F32(1e-2))
+
+
+def area_pdf(pmf, area, dist, cos_l) -> np.ndarray:
+    """(N,) solid-angle pdf of points sampled uniformly in area: pmf d^2 / (|cos_l| A)."""
+    denom = np.abs(cos_l) * area
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        return np.where(denom > 0, pmf * dist * dist / denom, np.inf)
+
+
+def with_solid_angle_pdf(pdf, pmf, spherical, sph, omega) -> np.ndarray:
+    """`pdf` with the lanes that sample by solid angle (solid_angle_lanes' spherical and sph)
+    set to pmf / omega ((K,) over sph's lanes)."""
+    if sph is None:
+        return pdf
+    lanes = sph[0]
+    with np.errstate(divide="ignore", over="ignore"):
+        pdf[lanes] = np.where(spherical[lanes], select(pmf, lanes) / omega, pdf[lanes])
+    return pdf
+
+
+def put_solid_angle_samples(wi, dist, omega, lanes, use, w, t, om) -> None:
+    """Area samples (wi, dist; omega 1) replaced by the solid-angle samples (w, t, om) of
+    `lanes` where `use` (over lanes) is set."""
+    scatter(wi, lanes, choose(use, w, select(wi, lanes)))
+    dist[lanes] = choose(use, t, dist[lanes])
+    omega[lanes] = choose(use, om, 1)
+
+
 # ---- emitting triangles ----------------------------------------------------------------------
 
 
@@ -191,7 +260,7 @@ class TriangleEmitters:
                solid_angle_ok: np.ndarray | None = None):  # fmt: skip
         """Light samples of lanes `sel` (solid_angle_ok: (N,) bool, the lanes that may sample
         by solid angle; None: all)."""
-        g = gather(self.table, idx)
+        g = columns(self.table, idx)
         p0, ng = g[self.P0], g[self.NG]
         spherical, sph = self._spherical(
             p, p0, g[self.E1], g[self.E2], ng, g[self.EDGE2], solid_angle_ok
@@ -201,19 +270,11 @@ class TriangleEmitters:
             wi, dist, omega = self._spherical_samples(p, p0, ng, u, sph[1])
         else:
             wi, dist, omega = self._mixed_samples(p, g, u, spherical, sph)
-        cos_l = -dot(wi, ng)
-        facing = np.where(g[self.TWO_SIDED] > 0, np.abs(cos_l), cos_l)
-        # A light seen edge-on has pdf -> inf and contribution -> 0: rejected, not divided by 0.
-        ok = (dist > 0) & (facing > 0)
-        pmf = self.pmf_of(idx)
-        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-            if every:
-                pdf = pmf / omega
-            else:
-                pdf = choose(spherical, pmf / omega, pmf * dist * dist / (facing * g[self.AREA]))
-        ok &= np.isfinite(pdf) & (pdf > 0) & np.isfinite(dist)
-        offset = g[self.OFFSET] / np.maximum(np.abs(cos_l), F32(1e-2))
-        radiance = gather(self.radiance, idx)
+        pdf, ok, offset = surface_sample_pdf(
+            wi, dist, omega, None if every else spherical, ng, g[self.TWO_SIDED], g[self.AREA],
+            self.pmf_of(idx), g[self.OFFSET],
+        )  # fmt: skip
+        radiance = columns(self.radiance, idx)
         if self.textured is not None:
             radiance = self._textured_radiance(radiance, idx, g, p + wi * np.where(ok, dist, 0))
         out.put(sel, wi, dist, radiance, pdf, ok, target_offset=offset)
@@ -238,50 +299,32 @@ class TriangleEmitters:
         omega = np.ones(p.shape[1], F32)
         if sph is not None:
             lanes = sph[0]
-            use = spherical[lanes]
             w, t, om = self._spherical_samples(
                 select(p, lanes), select(p0, lanes), select(ng, lanes), select(u, lanes), sph[1]
             )
-            scatter(wi, lanes, choose(use, w, select(wi, lanes)))
-            dist[lanes] = choose(use, t, dist[lanes])
-            omega[lanes] = choose(use, om, 1)
+            put_solid_angle_samples(wi, dist, omega, lanes, spherical[lanes], w, t, om)
         return wi, dist, omega
 
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:
-        return gather(self.pmf32, idx)
+        return columns(self.pmf32, idx)
 
     def _may_use_solid_angle(self, solid_angle_ok: np.ndarray | None) -> bool:
         """Can any lane sample by solid angle (else area sampling alone is done, and read)?"""
         return self.solid_angle and (solid_angle_ok is None or bool(solid_angle_ok.any()))
 
     def _spherical(self, p, p0, e1, e2, ng, edge2, solid_angle_ok=None):
-        """Which lanes sample their triangle by solid angle, (N,) bool, and the spherical
-        triangles of the lanes considered: (lanes, (a, b, c, omega)), or None. As Cycles
-        (light/triangle.h, triangle_light_sample), a triangle is considered only where it is
-        large for its distance (longest edge^2 > SPHERICAL_NEARNESS x distance to its plane^2):
-        farther away 1/d^2 hardly varies over it, and area sampling is as good at a third of
-        the cost; it is used where its solid angle lies in [MIN, MAX]_SPHERICAL_AREA. When
-        most lanes are near, all are computed (cheaper than gathering the near ones). Lanes
-        not solid_angle_ok (an (N,) bool, or None for all) sample by area."""
-        n = p.shape[1]
-        spherical = np.zeros(n, bool)
-        if not self._may_use_solid_angle(solid_angle_ok):
-            return spherical, None
-        plane = dot(p - p0, ng)
-        near = edge2 > SPHERICAL_NEARNESS * plane * plane
-        if solid_angle_ok is not None:
-            near &= solid_angle_ok
-        count = int(np.count_nonzero(near))
-        if count == 0:
-            return spherical, None
-        lanes = ALL if count > n // 2 else np.flatnonzero(near)
-        v0, v1, v2 = select(p0, lanes), select(e1, lanes), select(e2, lanes)
-        sph = spherical_triangle(select(p, lanes), v0, v0 + v1, v0 + v2)
-        om = sph[3]
-        spherical[lanes] = (
-            select(near, lanes) & (om > MIN_SPHERICAL_AREA) & (om < MAX_SPHERICAL_AREA)
+        """solid_angle_lanes for triangles: the spherical triangles of the lanes considered,
+        (lanes, (a, b, c, omega)), or None. Lanes not solid_angle_ok (an (N,) bool, or None
+        for all) sample by area."""
+
+        def subtended(lanes):
+            v0, v1, v2 = select(p0, lanes), select(e1, lanes), select(e2, lanes)
+            sph = spherical_triangle(select(p, lanes), v0, v0 + v1, v0 + v2)
+            return sph, sph[3]
+
+        return solid_angle_lanes(
+            self._may_use_solid_angle(solid_angle_ok), p, p0, ng, edge2, solid_angle_ok, subtended
         )
-        return spherical, (lanes, sph)
 
     def pdf(self, idx: np.ndarray, p_from: np.ndarray, dist: np.ndarray, cos_l: np.ndarray,
             solid_angle_ok: np.ndarray | None = None):  # fmt: skip
@@ -289,20 +332,15 @@ class TriangleEmitters:
         cos_l at the light: the sampler's own decision, from the same stored numbers (and the
         same solid_angle_ok as `sample`'s)."""
         pmf = self.pmf_of(idx)
-        denom = np.abs(cos_l) * gather(self.table[self.AREA], idx)
-        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-            pdf = np.where(denom > 0, pmf * dist * dist / denom, np.inf)
-            if not self._may_use_solid_angle(solid_angle_ok):
-                return pdf  # area sampling only: the triangles' geometry is not read
-            g = gather(self.table[: self.NG.stop], idx)
-            spherical, sph = self._spherical(
-                p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG],
-                gather(self.table[self.EDGE2], idx), solid_angle_ok,
-            )  # fmt: skip
-            if sph is not None:
-                lanes, (_, _, _, om) = sph
-                pdf[lanes] = np.where(spherical[lanes], select(pmf, lanes) / om, pdf[lanes])
-        return pdf
+        pdf = area_pdf(pmf, columns(self.table[self.AREA], idx), dist, cos_l)
+        if not self._may_use_solid_angle(solid_angle_ok):
+            return pdf  # area sampling only: the triangles' geometry is not read
+        g = columns(self.table[: self.NG.stop], idx)
+        spherical, sph = self._spherical(
+            p_from, g[self.P0], g[self.E1], g[self.E2], g[self.NG],
+            columns(self.table[self.EDGE2], idx), solid_angle_ok,
+        )  # fmt: skip
+        return with_solid_angle_pdf(pdf, pmf, spherical, sph, None if sph is None else sph[1][3])
 
 
 # ---- point and spot lights -------------------------------------------------------------------
@@ -540,11 +578,19 @@ class LightSampler:
     hit to BSDF sampling; delta lights, which no BSDF ray reaches, are still sampled."""
 
     def __init__(
-        self, triangles, points, suns, world, environment=None, include_area: bool = True
-    ) -> None:
+        self, triangles, points, suns, world, environment=None, include_area: bool = True,
+        rectangles=None,
+    ) -> None:  # fmt: skip
+        """rectangles: RectangleEmitters (rectangles.py), or None for none."""
         self.triangles, self.points, self.suns, self.world = triangles, points, suns, world
         self.environment = environment
+        if rectangles is None:
+            from .rectangles import RectangleEmitters
+
+            rectangles = RectangleEmitters.none()
+        self.rectangles = rectangles
         w_tri = triangles.power
+        w_rect = rectangles.power
         w_point = points.power
         w_sun = suns.power
         w_world = np.array([world.power]) if world.present else np.zeros(0)
@@ -556,7 +602,8 @@ class LightSampler:
             w_sun = np.where(suns.soft, 0.0, w_sun)
             w_world = np.zeros_like(w_world)
             w_env = np.zeros_like(w_env)
-        parts = (w_tri, w_point, w_sun, w_world, w_env)
+            w_rect = np.zeros_like(w_rect)
+        parts = (w_tri, w_point, w_sun, w_world, w_env, w_rect)
         weights = np.concatenate(parts)
         self.kind = np.concatenate([np.full(w.size, k, np.int8) for k, w in enumerate(parts)])
         self.local = np.concatenate([np.arange(w.size) for w in parts])
@@ -571,12 +618,15 @@ class LightSampler:
         world.pmf = float(self.pmf[starts[3]]) if w_world.size else 0.0
         if has_env:
             environment.pmf = float(self.pmf[starts[4]])
+        rectangles.pmf = self.pmf[starts[5] : starts[6]]
+        rectangles.pmf32 = rectangles.pmf.astype(F32)
         self.by_kind = {
             KIND_TRIANGLE: triangles,
             KIND_POINT: points,
             KIND_SUN: suns,
             KIND_WORLD: world,
             KIND_ENVIRONMENT: environment,
+            KIND_RECTANGLE: rectangles,
         }
         present = np.unique(self.kind[self.pmf > 0]) if not self.empty else []
         self.kinds_present = [int(k) for k in present]
@@ -614,7 +664,27 @@ class LightSampler:
         return out
 
     def _sample_kind(self, k, out, sel, p, idx, u, solid_angle_ok) -> None:
-        if k == KIND_TRIANGLE:
-            self.triangles.sample(out, sel, p, idx, u, solid_angle_ok)
+        if k in (KIND_TRIANGLE, KIND_RECTANGLE):
+            self.by_kind[k].sample(out, sel, p, idx, u, solid_angle_ok)
         else:
             self.by_kind[k].sample(out, sel, p, idx, u)
+
+    def surface_pdf(self, entry, p_from, dist, cos_l, solid_angle_ok=None) -> np.ndarray:
+        """(N,) NEE pdf of the emitting surfaces a BSDF ray hit: `entry` numbers the emitter
+        triangles first, then the rectangles (PreparedScene.entry_of_prim); the other
+        arguments as TriangleEmitters.pdf's."""
+        t = self.triangles.size
+        if self.rectangles.size == 0:
+            return self.triangles.pdf(entry, p_from, dist, cos_l, solid_angle_ok)
+        if t == 0:
+            return self.rectangles.pdf(entry, p_from, dist, cos_l, solid_angle_ok)
+        pdf = np.empty(entry.shape[0], F32)
+        for emitters, lanes in ((self.triangles, np.flatnonzero(entry < t)),
+                                (self.rectangles, np.flatnonzero(entry >= t))):  # fmt: skip
+            if lanes.size:
+                ok = None if solid_angle_ok is None else solid_angle_ok[lanes]
+                local = entry[lanes] - (0 if emitters is self.triangles else t)
+                pdf[lanes] = emitters.pdf(
+                    local, gather(p_from, lanes), dist[lanes], cos_l[lanes], ok
+                )
+        return pdf

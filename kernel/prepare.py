@@ -24,6 +24,7 @@ from .closures import ClosureTable
 from .environment import EnvironmentEmitter
 from .geometry import Triangles, scene_bounds, unit_scale
 from .lights import LightSampler, PointEmitters, SunEmitters, TriangleEmitters, WorldEmitter
+from .rectangles import RectangleEmitters, pair_rectangles, rectangle_frames
 from .sampler import Sampler
 from .scene import CLOSURE_HOLDOUT, CLOSURE_TRANSPARENT, MATERIAL_CLOSURES, MATERIAL_MIRROR, Scene
 from .settings import RenderSettings
@@ -176,12 +177,22 @@ class PreparedScene:
         scene, frame, r_scale, st = self.scene, self.frame, self.radiance_scale, self.settings
         emissive = (self.emission > 0).any(axis=0)
         mesh_emitters = np.flatnonzero(emissive[self.material])
-        emitters = Triangles.from_corners(np.concatenate([corners[mesh_emitters], light_corners]))
+        emitter_corners = np.concatenate([corners[mesh_emitters], light_corners])
         radiance = np.concatenate(
             [self.emission[:, self.material[mesh_emitters]].T, self.light_radiance.T]
         )
         two_sided = np.concatenate([np.ones(mesh_emitters.size), np.zeros(light_corners.shape[0])])
+        textured = self._emitter_textures(mesh_emitters, light_corners.shape[0])
+        pairs = pair_rectangles(emitter_corners, _emitter_groups(radiance, two_sided, textured))
+        singles, entry_of_emitter = _emitter_entries(emitter_corners.shape[0], pairs)
+        emitters = Triangles.from_corners(emitter_corners)
         solid_angle = st.light_sampling == "solid_angle"
+        rectangles = RectangleEmitters(
+            rectangle_frames(emitter_corners, pairs), radiance[pairs[:, 0]],
+            two_sided[pairs[:, 0]], emitters.offset[pairs].max(axis=1, initial=0), solid_angle,
+        )  # fmt: skip
+        if textured is not None:
+            textured = (textured[0], textured[1][singles], textured[2][singles])
         pts = scene.point_lights
         points = replace(
             pts,
@@ -198,22 +209,19 @@ class PreparedScene:
         self.environment = environment
         self.lights = LightSampler(
             TriangleEmitters(
-                emitters,
-                radiance,
-                two_sided,
-                solid_angle,
-                self._emitter_textures(mesh_emitters, light_corners.shape[0]),
+                emitters.take(singles), radiance[singles], two_sided[singles], solid_angle, textured
             ),
             PointEmitters(points),
             SunEmitters(suns, frame.radius),
             WorldEmitter(np.asarray(scene.world_radiance) / r_scale, frame.radius),
             environment,
             include_area=st.strategy != "bsdf",
+            rectangles=rectangles,
         )
         # Emitter entry of each main-BVH and light-BVH triangle, for the MIS pdf lookup.
         self.entry_of_prim = np.full(self.tris.size, -1, np.int64)
-        self.entry_of_prim[mesh_emitters] = np.arange(mesh_emitters.size)
-        self.entry_of_light_prim = mesh_emitters.size + np.arange(light_corners.shape[0])
+        self.entry_of_prim[mesh_emitters] = entry_of_emitter[: mesh_emitters.size]
+        self.entry_of_light_prim = entry_of_emitter[mesh_emitters.size :]
         self.has_mesh_emitters = bool(mesh_emitters.size)
         self.world = self.lights.world
         self.soft_suns = np.flatnonzero(self.lights.suns.soft)
@@ -249,3 +257,27 @@ class PreparedScene:
 
     def close(self) -> None:
         """Nothing to release explicitly (kept for callers)."""
+
+
+def _emitter_groups(radiance: np.ndarray, two_sided: np.ndarray, textured) -> np.ndarray:
+    """(E,) emitters that may share a rectangle have equal groups: the same radiance and
+    sidedness, untextured (textured ones: -1, never paired: their radiance varies over them)."""
+    if radiance.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    key = np.column_stack([radiance, two_sided])
+    group = np.unique(key, axis=0, return_inverse=True)[1].ravel()
+    if textured is not None:
+        group = np.where(textured[1] >= 0, -1, group)
+    return group
+
+
+def _emitter_entries(count: int, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the emitter triangles in no pair, the light entry of each of `count` emitters): the
+    single triangles' entries come first, then one per rectangle (LightSampler.surface_pdf)."""
+    single = np.ones(count, bool)
+    single[pairs.ravel()] = False
+    singles = np.flatnonzero(single)
+    entry = np.empty(count, np.int64)
+    entry[singles] = np.arange(singles.size)
+    entry[pairs.T] = singles.size + np.arange(pairs.shape[0])
+    return singles, entry

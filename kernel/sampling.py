@@ -2,13 +2,16 @@
 
 Sources: PBRT 4th ed. section A.5 (concentric disk, cosine-weighted hemisphere, uniform sphere and
 cone), PBRT 3rd ed. section 13.6.5 (uniform triangle barycentrics), Arvo 1995 and PBRT 4th ed.
-section 6.5.4 (spherical triangles). Layout as vec.py: uniforms are (2, N), directions (3, N)
-unit vectors; solid-angle densities are per steradian, area densities per unit area. The warps
-keep the dtype of their input (float32 in the integrator); spherical triangles are computed in
-float32 too, above a minimum solid angle (lights.py).
+section 6.5.4 (spherical triangles), Urena, Fajardo and King 2013 (spherical rectangles). Layout
+as vec.py: uniforms are (2, N), directions (3, N) unit vectors; solid-angle densities are per
+steradian, area densities per unit area. The warps keep the dtype of their input (float32 in the
+integrator); spherical triangles and rectangles are computed in float32 too, above a minimum
+solid angle (lights.py).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -152,3 +155,70 @@ def square_to_spherical_triangle(u: np.ndarray, a, b, c, omega: np.ndarray) -> n
     cos_t = 1 - one_minus_t
     sin_t = np.sqrt(np.maximum(0, one_minus_t * (2 - one_minus_t)))
     return cos_t * b + sin_t * _unit(cp - dot(cp, b) * b)
+
+
+# ---- spherical rectangles --------------------------------------------------------------------
+
+
+@dataclass
+class SphericalRectangle:
+    """Rectangles corner + s x + t y (s in [0, len_x], t in [0, len_y]; x, y unit and
+    orthogonal, z = x cross y) as seen from (3, N) points, in the frame of Urena, Fajardo and
+    King 2013, "An Area-Preserving Parametrization for Spherical Rectangles" (EGSR), section 3:
+    the corner's offsets x0, y0, z0 from the point along x, y, z and the far edges x1, y1."""
+
+    x0: np.ndarray
+    y0: np.ndarray
+    z0: np.ndarray  # signed: the point is on the -z side where z0 > 0
+    x1: np.ndarray
+    y1: np.ndarray
+    b0: np.ndarray  # z components of the unit normals of the planes through p and edges 0, 2
+    b1: np.ndarray
+    k: np.ndarray  # 2 pi - gamma_2 - gamma_3
+    omega: np.ndarray  # (N,) solid angle
+
+
+def spherical_rectangle(p: np.ndarray, corner, x, y, z, len_x, len_y) -> SphericalRectangle:
+    """The rectangles of (3, N) corners and unit axes x, y, z (N,) side lengths, seen from p.
+    The solid angle is the sum of the four interior angles less 2 pi (Urena et al. eq. 1);
+    the angles come from the unit normals of the planes through p and each edge, whose
+    components reduce to +-c / sqrt(z0^2 + c^2) for the edge's coordinate c (section 3.1)."""
+    d = corner - p
+    x0, y0, z0 = dot(d, x), dot(d, y), dot(d, z)
+    x1, y1 = x0 + len_x, y0 + len_y
+    z2 = z0 * z0
+
+    def normal_z(c):
+        return c / np.sqrt(np.maximum(z2 + c * c, np.finfo(c.dtype).tiny))
+
+    n0, n1, n2, n3 = -normal_z(y0), normal_z(x1), normal_z(y1), -normal_z(x0)
+    g0 = np.arccos(np.clip(-n0 * n1, -1, 1))
+    g1 = np.arccos(np.clip(-n1 * n2, -1, 1))
+    g2 = np.arccos(np.clip(-n2 * n3, -1, 1))
+    g3 = np.arccos(np.clip(-n3 * n0, -1, 1))
+    k = 2 * np.pi - g2 - g3
+    omega = g0 + g1 - k
+    return SphericalRectangle(x0, y0, z0, x1, y1, n0, n2, k, omega)
+
+
+def square_to_spherical_rectangle(u: np.ndarray, r: SphericalRectangle):
+    """(xu, yv): the rectangle-plane coordinates (along x and y, from the shading point) of
+    points whose directions are uniform in the solid angle of rectangles `r` (density
+    1 / r.omega); the point is p + xu x + yv y + z0 z. Urena et al. 2013, section 4: the
+    sub-rectangle of solid angle u0 omega fixes xu, then u1 the height along y, both in
+    closed form. Distances enter only as |z0| (the paper's frame has the point below)."""
+    zn = -np.abs(r.z0)
+    au = u[0] * r.omega + r.k
+    sin_au = np.sin(au)
+    fu = (np.cos(au) * r.b0 - r.b1) / np.where(sin_au != 0, sin_au, 1)
+    cu = np.clip(np.copysign(1 / np.sqrt(fu * fu + r.b0 * r.b0), fu), -1, 1)
+    xu = -(cu * zn) / np.maximum(np.sqrt(np.maximum(0, 1 - cu * cu)), 1e-7)
+    xu = np.clip(xu, r.x0, r.x1)
+    d2 = xu * xu + zn * zn
+    h0 = r.y0 / np.sqrt(d2 + r.y0 * r.y0)
+    h1 = r.y1 / np.sqrt(d2 + r.y1 * r.y1)
+    hv = h0 + u[1] * (h1 - h0)
+    hv2 = hv * hv
+    inside = hv2 < 1 - 1e-6
+    yv = np.where(inside, hv * np.sqrt(d2) / np.sqrt(np.where(inside, 1 - hv2, 1)), r.y1)
+    return xu, np.clip(yv, r.y0, r.y1)

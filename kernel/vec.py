@@ -85,6 +85,14 @@ def gather(table: np.ndarray, index: np.ndarray) -> np.ndarray:
     return out
 
 
+def columns(table: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """gather for tables that are read, not written: a one-column table (a scene with one light)
+    is broadcast to the lanes as a read-only view instead of copied row by row."""
+    if table.shape[-1] == 1:
+        return np.broadcast_to(table[..., :1], table.shape[:-1] + index.shape)
+    return gather(table, index)
+
+
 ALL = slice(None)  # every lane: `select` and `scatter` then neither copy nor index
 
 

@@ -53,9 +53,9 @@ def test_sample_ranges_add_up_to_the_one_process_film(scene) -> None:
 
 
 def test_adaptive_rounds_traced_in_chunks_equal_the_adaptive_render() -> None:
-    # Under the large light the pilot finds pixels that differ: 16 to 45 samples, 3 rounds.
+    # Under the large light the pilot finds pixels that differ: 17 to 124 samples, 3 rounds.
     scene = scenes.cornell_box("large", SIZE)
-    settings = RenderSettings(samples=256, noise_target=0.1, seed=2, batch_size=3000)
+    settings = RenderSettings(samples=256, noise_target=0.07, seed=2, batch_size=3000)
     reference = render(scene, settings)
     assert reference.stats["adaptive_rounds"] >= 2  # the later rounds are not uniform
     assert reference.count.min() < reference.count.max()

@@ -99,7 +99,17 @@ SPHERICAL_TRIANGLES = {
     "sph-tri-oblique": ((0.2, 0.1, 0.3), (3.0, 0.5, 0.2), (0.5, 0.4, 2.5)),
     "sph-tri-small": ((0.0, 0.0, 3.0), (0.47, 0.0, 3.0), (0.0, 0.42, 3.05)),  # 1.06e-2 sr
 }
-ALL_CASES = [*SPHERICAL_CASES, "triangle", *SPHERICAL_TRIANGLES, *DISCRETE_CASES]
+# Rectangles (corner, x axis, y axis, lengths) seen from the origin: big and close (4.3 sr),
+# oblique and off to the side, below the point (z0 > 0 in the paper's frame), and small (1.2e-2
+# sr, just above the area-sampling threshold).
+SPHERICAL_RECTANGLES = {
+    "sph-rect-big": ((-1.0, -1.5, 0.5), (1, 0, 0), (0, 1, 0), 2.5, 3.0),
+    "sph-rect-oblique": ((0.3, 0.2, 0.4), (0.6, 0.8, 0), (0, 0, 1), 3.0, 2.0),
+    "sph-rect-below": ((-0.5, -0.5, -0.7), (0, 1, 0), (1, 0, 0), 2.0, 1.0),
+    "sph-rect-small": ((0.0, 0.0, 3.0), (1, 0, 0), (0, 1, 0), 0.3, 0.35),
+}
+ALL_CASES = [*SPHERICAL_CASES, "triangle", *SPHERICAL_TRIANGLES, *SPHERICAL_RECTANGLES,
+             *DISCRETE_CASES]  # fmt: skip
 # Sidak: the family-wise false-failure rate of the whole file is ALPHA.
 ALPHA_PER_CASE = sidak(ALPHA, len(ALL_CASES))
 
@@ -286,6 +296,70 @@ def test_spherical_triangle_area_matches_the_integral(case: str) -> None:
     """Van Oosterom-Strackee's closed form against integral of cos / d^2 over the triangle."""
     total = integrate_cells(_solid_angle_density(case), 128, 128).sum()
     assert total == pytest.approx(1.0, abs=1e-3)
+
+
+# ---- spherical rectangles (solid-angle light sampling) ---------------------------------------
+
+
+def _rectangle_case(case: str, n: int):
+    """The case's rectangle as float32 (3, n) rows for sampling.spherical_rectangle, and as
+    float64 (corner, x, y, z, len_x, len_y)."""
+    corner, x, y, lx, ly = SPHERICAL_RECTANGLES[case]
+    corner, x, y = (np.array(v, np.float64) for v in (corner, x, y))
+    z = np.cross(x, y)
+
+    def rows(v):
+        return np.tile(v.astype(np.float32)[:, None], (1, n))
+
+    p = np.zeros((3, n), np.float32)
+    lengths = np.full(n, lx, np.float32), np.full(n, ly, np.float32)
+    r = sampling.spherical_rectangle(p, rows(corner), rows(x), rows(y), rows(z), *lengths)
+    return r, (corner, x, y, z, lx, ly)
+
+
+def _rectangle_density(case: str, omega: float):
+    """Density over the rectangle's unit square (s / len_x, t / len_y) of points whose
+    directions are uniform in solid angle: A cos theta_l / (d^2 Omega)."""
+    _, (corner, x, y, z, lx, ly) = _rectangle_case(case, 1)
+
+    def density(u: np.ndarray) -> np.ndarray:
+        q = corner + u[:, 0:1] * lx * x + u[:, 1:2] * ly * y
+        d2 = (q * q).sum(axis=1)
+        return lx * ly * np.abs(q @ z) / np.sqrt(d2) / d2 / omega
+
+    return density
+
+
+@pytest.mark.parametrize("case", list(SPHERICAL_RECTANGLES))
+def test_spherical_rectangle_sampler_chi2(case: str) -> None:
+    """Urena et al.'s warp against its own density 1 / omega, mapped back to the rectangle."""
+    k = 64
+    u = uniforms(ALL_CASES.index(case))
+    r, (_, _, _, _, lx, ly) = _rectangle_case(case, u.shape[0])
+    xu, yv = sampling.square_to_spherical_rectangle(u.T.astype(np.float32), r)
+    assert ((xu >= r.x0) & (xu <= r.x1) & (yv >= r.y0) & (yv <= r.y1)).all()
+    st = np.column_stack([(xu - r.x0) / lx, (yv - r.y0) / ly]).astype(np.float64)
+    counts, outside = histogram(np.clip(st, 0.0, np.nextafter(1.0, 0.0)), k, k)
+    assert outside == 0
+    expected = SAMPLES * integrate_cells(_rectangle_density(case, float(r.omega[0])), k, k)
+    result = pearson_chi2(counts, expected)
+    assert result.p_value > ALPHA_PER_CASE, result
+
+
+@pytest.mark.parametrize("case", list(SPHERICAL_RECTANGLES))
+def test_spherical_rectangle_solid_angle_matches_the_integral(case: str) -> None:
+    """The interior-angle solid angle (float32) against the integral of cos / d^2 over the
+    rectangle, and against the same rectangle as two spherical triangles (float64)."""
+    r, (corner, x, y, _, lx, ly) = _rectangle_case(case, 1)
+    omega = float(r.omega[0])
+    total = integrate_cells(_rectangle_density(case, omega), 128, 128).sum()
+    assert total == pytest.approx(1.0, abs=1e-3)
+    a, b, c, d = corner, corner + lx * x, corner + lx * x + ly * y, corner + ly * y
+    p = np.zeros((1, 3))
+    halves = spherical_triangle_area(p, a[None], b[None], c[None]) + spherical_triangle_area(
+        p, a[None], c[None], d[None]
+    )
+    assert omega == pytest.approx(float(halves[0]), rel=2e-5)
 
 
 # ---- alias tables ----------------------------------------------------------------------------

@@ -27,8 +27,16 @@ from ember.kernel import (
     scenes,
 )
 from ember.kernel.geometry import spawn
-from ember.kernel.lights import KIND_POINT, KIND_SUN, KIND_TRIANGLE, KIND_WORLD, TriangleEmitters
+from ember.kernel.lights import (
+    KIND_POINT,
+    KIND_RECTANGLE,
+    KIND_SUN,
+    KIND_TRIANGLE,
+    KIND_WORLD,
+    TriangleEmitters,
+)
 from ember.kernel.prepare import PreparedScene
+from ember.kernel.rectangles import RectangleEmitters
 from ember.kernel.vec import dot, gather
 
 N = 200_000
@@ -152,16 +160,41 @@ def test_lanes_kept_to_area_sampling_have_the_area_pdf_in_sample_and_lookup(
         assert (by_angle & kept).sum() > 100 and (by_angle & ~kept).sum() > 100
 
 
-def test_triangle_pdf_through_the_integrator_path(prepared: PreparedScene) -> None:
+def test_rectangle_sample_pdf_equals_lookup_pdf(prepared: PreparedScene) -> None:
+    """The scene's emitting quad is sampled as a rectangle: the lookup's pdf equals the sampled
+    one, and every sampled point lies on the rectangle."""
+    lights = prepared.lights
+    p, ls, entry = draw(prepared, 3)
+    is_rect = (lights.kind[entry] == KIND_RECTANGLE) & ls.valid
+    assert lights.rectangles.size == 1 and is_rect.mean() > 0.02
+    idx = lights.local[entry[is_rect]]
+    rect = lights.rectangles
+    g = gather(rect.table, idx)
+    cos_l = -dot(ls.wi[:, is_rect], g[RectangleEmitters.Z])
+    lookup = rect.pdf(idx, p[:, is_rect], ls.dist[is_rect], cos_l)
+    np.testing.assert_allclose(lookup, ls.pdf[is_rect], rtol=ULP_RTOL, atol=0)
+    q = p[:, is_rect] + ls.wi[:, is_rect] * ls.dist[is_rect] - g[RectangleEmitters.CORNER]
+    for axis, length in ((RectangleEmitters.X, RectangleEmitters.LEN_X),
+                         (RectangleEmitters.Y, RectangleEmitters.LEN_Y)):  # fmt: skip
+        s = dot(q, g[axis]) / g[length]
+        assert (s > -1e-4).all() and (s < 1 + 1e-4).all()
+    assert np.abs(dot(q, g[RectangleEmitters.Z])).max() < 1e-4
+
+
+def test_surface_pdf_through_the_integrator_path(prepared: PreparedScene) -> None:
     """The integrator's lookup: a BSDF ray along wi from the spawned origin finds the sampled
-    emitter (main BVH for mesh emitters, light BVH for area lights) and evaluates its pdf at
-    Embree's float32 hit distance and the hit triangle's stored normal. Agreement is then limited
-    by float32 t and the origin offset (both ~1e-7 relative), not by any mismatch of areas,
-    normals, pmfs or emitter ids."""
+    emitter, triangle or rectangle (main BVH for mesh emitters, light BVH for area lights), and
+    evaluates its pdf at Embree's float32 hit distance and the hit triangle's stored normal.
+    Agreement is then limited by float32 t and the origin offset (both ~1e-7 relative), not by
+    any mismatch of areas, normals, pmfs or emitter ids."""
     ps, lights = prepared, prepared.lights
     p, ls, entry = draw(prepared, 2)
-    is_tri = (lights.kind[entry] == KIND_TRIANGLE) & ls.valid & (ls.wi[2] > 0)
-    p, wi, pdf, want = p[:, is_tri], ls.wi[:, is_tri], ls.pdf[is_tri], lights.local[entry[is_tri]]
+    kind = lights.kind[entry]
+    is_tri = ((kind == KIND_TRIANGLE) | (kind == KIND_RECTANGLE)) & ls.valid & (ls.wi[2] > 0)
+    # Surface entries number the triangles, then the rectangles.
+    surface_entry = lights.local[entry] + np.where(kind == KIND_RECTANGLE, lights.triangles.size, 0)
+    p, wi, pdf, want = p[:, is_tri], ls.wi[:, is_tri], ls.pdf[is_tri], surface_entry[is_tri]
+    assert np.unique(want).size == lights.triangles.size + lights.rectangles.size
     n = p.shape[1]
     ng = np.tile(np.float32([[0], [0], [1]]), (1, n))
     o = spawn(p, ng, np.full(n, ps.tris.offset[0]), wi)
@@ -172,8 +205,10 @@ def test_triangle_pdf_through_the_integrator_path(prepared: PreparedScene) -> No
     mesh_hit = ~on_light & (prim >= 0)
     got[mesh_hit] = ps.entry_of_prim[prim[mesh_hit]]
     same = got == want
-    # Only occlusion by another emitter may change the hit (the scene is built so it is rare).
-    assert same.mean() > 0.99, same.mean()
+    # Only occlusion by another emitter may change the hit (the scene is built so it is rare),
+    # except on the 1 um sliver, which Embree's float32 ray test misses most of the time.
+    sliver = want == int(np.argmin(lights.triangles.area))
+    assert same[~sliver].mean() > 0.995, same[~sliver].mean()
     hit_ng = np.where(
         on_light,
         gather(ps.light_tris.ng, np.maximum(lprim, 0)),
@@ -182,7 +217,7 @@ def test_triangle_pdf_through_the_integrator_path(prepared: PreparedScene) -> No
     dist = np.where(on_light, lt, t)[same]
     cos = -dot(hit_ng, wi)[same]
     # The integrator passes the vertex the ray left from (unoffset), as the sampler saw it.
-    lookup = lights.triangles.pdf(got[same], p[:, same], dist, cos)
+    lookup = lights.surface_pdf(got[same], p[:, same], dist, cos)
     rel = np.abs(lookup / pdf[same] - 1)
     # A mesh emitter's ray starts `offset` off the surface along ng, so it meets the emitter's
     # plane offset (ng . n_l) / cos_l before q: pdf ~ t^2 shifts by 2 offset / (t |cos_l|).
