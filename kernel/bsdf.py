@@ -46,12 +46,14 @@ class Lambertian:
         wi = to_world(square_to_cosine_hemisphere(u), ns)
         cos = dot(wi, ns)
         # f cos / pdf = albedo exactly; a direction under the geometric surface is blocked.
-        above = dot(wi, select(si.ng, sel)) > 0
+        above = (cos if si.ns is si.ng else dot(wi, select(si.ng, sel))) > 0
         return BSDFSample(wi, select(si.albedo, sel) * above, cos * INV_PI, False, LABEL_DIFFUSE)
 
     def eval_pdf(self, si, sel, wi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pdf = np.maximum(dot(wi, select(si.ns, sel)), 0) * INV_PI
-        f = select(si.albedo, sel) * (pdf * (dot(wi, select(si.ng, sel)) > 0))
+        cos = dot(wi, select(si.ns, sel))
+        pdf = np.maximum(cos, 0) * INV_PI
+        above = (cos if si.ns is si.ng else dot(wi, select(si.ng, sel))) > 0
+        f = select(si.albedo, sel) * (pdf * above)
         return f, pdf
 
 

@@ -199,7 +199,9 @@ def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
     ending = None if fate.go is None else _ending(ps, paths, out, lanes.take(fate.end), prim)
     found = [si]
     if ending is not None:
-        found.append(surface_interaction(ps, paths, ending, prim, t, b1, b2))
+        # Only emission reads them unless the passes or holdouts do: no shading data then.
+        full = ps.has_holdout or out.depth is not None or out.normal is not None
+        found.append(surface_interaction(ps, paths, ending, prim, t, b1, b2, shading=full))
     for s in found:
         record_first_hit(ps, s, out)
         add_surface_emission(ps, paths, s, out, travelled)
@@ -329,31 +331,37 @@ def emission_weight(ps: PreparedScene, prev_pdf, prev_delta, pdf_light) -> np.nd
     return np.where(prev_delta, F32(1), w)
 
 
-def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1, b2):
+def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1, b2,
+                        shading: bool = True):  # fmt: skip
     """The SurfaceInteraction of the lanes that hit a surface, with their path data (no copy
-    of the path data when every lane hit, as in a closed scene)."""
+    of the path data when every lane hit, as in a closed scene). shading=False leaves out what
+    only shading reads (the point, shading normal, spawn offset, BSDF inputs: None), for
+    paths that end at an emitter: emission reads the normal, distance and material."""
     if lanes.size == paths.size:
         lanes = ALL
     prim, b1, b2, t = (select(a, lanes) for a in (prim, b1, b2, t))
     # Embree's int32 ids as intp once: every take converts other index types itself (a
     # 13-row gather took 1.3x as long).
     prim = prim.astype(np.intp)
-    g = gather(ps.tri_table, prim)
-    p0, e1, e2, ng = g[0:3], g[3:6], g[6:9], g[9:12]
-    p = p0 + b1 * e1 + b2 * e2
+    g = gather(ps.tri_table if shading else ps.tri_table[9:12], prim)
+    ng = g[9:12] if shading else g
     wo = -select(paths.d, lanes)
     front = dot(ng, wo) >= 0  # Blender's front face: the right-hand normal's side
     ng = np.where(front, ng, -ng)  # face the outgoing side: surfaces are two-sided
-    ns = ng if ps.normals is None else _shading_normal(ps, prim, b1, b2, ng)
     mat = gather(ps.material, prim)
     path_data = (select(a, lanes) for a in (paths.item, paths.depth, paths.seed, paths.rev,
                                              paths.counts))  # fmt: skip
-    tangent = None if ps.tangents is None else _interpolate(ps.tangents, prim, b1, b2)
+    if shading:
+        p = g[0:3] + b1 * g[3:6] + b2 * g[6:9]
+        ns = ng if ps.normals is None else _shading_normal(ps, prim, b1, b2, ng)
+        tangent = None if ps.tangents is None else _interpolate(ps.tangents, prim, b1, b2)
+        kind, albedo, offset = gather(ps.kind, mat), gather(ps.albedo, mat), g[12]
+    else:
+        p = ns = tangent = kind = albedo = offset = None
     return SurfaceInteraction(
         np.arange(paths.size) if lanes is ALL else lanes, *path_data,
-        select(paths.beta, lanes), p, ng, ns, wo, g[12], prim, t, mat,
-        gather(ps.kind, mat), gather(ps.albedo, mat), front, tangent,
-        *((b1, b2) if ps.textures is not None else (None, None)),
+        select(paths.beta, lanes), p, ng, ns, wo, offset, prim, t, mat, kind, albedo, front,
+        tangent, *((b1, b2) if ps.textures is not None else (None, None)),
     )  # fmt: skip
 
 
