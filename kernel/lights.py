@@ -54,7 +54,8 @@ DISTANT = 1e30  # shadow-ray length for lights at infinity
 # Cycles references, lower is better; unlimited -> 1): large-light Cornell box 4.98 -> 4.94
 # (relMSE +5%, CPU -6%), small lights 166 -> 160 (relMSE the same), closed emissive room
 # 4.02 -> 3.41 (relMSE +1%, CPU -16%; area sampling everywhere would cost the large-light box
-# 20% instead).
+# 20% instead). With quads sampled as rectangles (rectangles.py), at 32 spp: large-light box
+# 3.48e-3 -> 3.46e-3, small lights 136 -> 122 (relMSE the same), emissive room 2.82 -> 2.57.
 SOLID_ANGLE_MAX_BOUNCE: int | None = 1
 
 

@@ -38,9 +38,10 @@ class RenderSettings:
         "nee" and "bsdf" use one technique alone (for measurement; both unbiased).
     heuristic / mis_power: MIS weights, the power heuristic with this exponent (Veach's beta;
         1 is the balance heuristic).
-    light_sampling: how NEE picks a point on an emitting triangle: "solid_angle" samples the
-        triangle's solid angle uniformly where it is large (Arvo 1995), which removes the
-        1/d^2 noise near big lights; "area" samples its area uniformly, as the seed renderer did.
+    light_sampling: how NEE picks a point on an emitting triangle or rectangle (two triangles
+        that make one, rectangles.py): "solid_angle" samples its solid angle uniformly where it
+        is large (Arvo 1995; Urena et al. 2013 for rectangles), which removes the 1/d^2 noise
+        near big lights; "area" samples its area uniformly, as the seed renderer did.
     environment_sampling: how NEE samples an environment image: "importance" in proportion to
         its radiance (environment.py), "uniform" over the sphere (for measurement).
     sampler: the sample pattern, "sobol" (Owen-scrambled Sobol) or "independent" (sampler.py).
