@@ -23,6 +23,7 @@ import numpy as np
 from ember.benchmarks.convergence import CACHE, Reference, relative_mse
 from ember.benchmarks.vs_cycles import SCENES, cached_reference, reference_key
 from ember.kernel import Renderer, RenderSettings, lights
+from ember.kernel.settings import every_bounce_limit
 
 
 def reference(name: str, res: int) -> Reference:
@@ -53,9 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=int, default=256)
     ap.add_argument("--variants", default="none,0,1,2,area")
     args = ap.parse_args(argv)
-    limits = dict.fromkeys(("max_bounces", "diffuse_bounces", "glossy_bounces",
-                            "transmission_bounces", "transparent_max_bounces"), 64)  # fmt: skip
-    base = RenderSettings(samples=args.spp, threads=1, workers="threads", **limits)
+    base = RenderSettings(samples=args.spp, threads=1, workers="threads", **every_bounce_limit(64))
     default = lights.SOLID_ANGLE_MAX_BOUNCE
     for name, make in SCENES.items():
         scene, ref = make(args.resolution), reference(name, args.resolution)

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from ember.kernel import Renderer, RenderSettings, scenes
+from ember.kernel.settings import every_bounce_limit
 
 SCENES = {
     "cornell_large": lambda res: scenes.cornell_box("large", res),
@@ -40,8 +41,9 @@ from ember.benchmarks.threads import BOUNCES, SCENES
 from ember.kernel import RenderSettings
 from ember.kernel.integrator import trace_batch
 from ember.kernel.prepare import PreparedScene
+from ember.kernel.settings import every_bounce_limit
 scene, res, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-ps = PreparedScene(SCENES[scene](res), RenderSettings(samples=64, max_bounces=BOUNCES))
+ps = PreparedScene(SCENES[scene](res), RenderSettings(samples=64, **every_bounce_limit(BOUNCES)))
 n = res * res
 flat = np.arange(2 * n)
 end = time.perf_counter() + seconds
@@ -56,7 +58,7 @@ def throughput(scene, threads: int, workers: str, spp: int) -> dict:
     best = None
     for _ in range(2):
         settings = RenderSettings(samples=spp, threads=threads, workers=workers,
-                                  max_bounces=BOUNCES)  # fmt: skip
+                                  **every_bounce_limit(BOUNCES))  # fmt: skip
         renderer = Renderer(scene, settings)
         t0, cpu0 = time.perf_counter(), time.process_time()
         for _ in renderer.passes():

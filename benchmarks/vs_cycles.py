@@ -52,6 +52,7 @@ from ember.engine.result import film_layout
 from ember.examples import cornell_box
 from ember.kernel import Renderer, RenderSettings
 from ember.kernel.film import FilmLayout
+from ember.kernel.settings import every_bounce_limit
 
 TITLES = {
     "cornell_large": "Cornell box, ceiling-sized light",
@@ -171,8 +172,9 @@ def kernel_speed(name: str, args, layout: FilmLayout) -> dict:
     and the median over rounds of their ratio (the machine is shared: a load burst slows both
     of a round, and a render's time moves by 20% between runs)."""
     scene = SCENES[name](args.resolution)
+    # Every bounce limit, as the F12 renders are configured (cycles_compare.configure_ember).
     settings = RenderSettings(samples=args.kernel_spp, threads=args.threads,
-                              max_bounces=args.bounces)  # fmt: skip
+                              **every_bounce_limit(args.bounces))  # fmt: skip
     # Recording needs the queries in this process: threads (the rays are the same either way).
     recorded = Renderer(scene, replace(settings, workers="threads"), layout=layout)
     records: list = []

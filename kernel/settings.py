@@ -27,6 +27,14 @@ BOUNCE_LIMITS = (
     "max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces",
     "transparent_max_bounces",
 )  # fmt: skip
+
+
+def every_bounce_limit(n: int) -> dict[str, int]:
+    """RenderSettings keywords setting every bounce limit to n (Cycles' per-type defaults would
+    otherwise stop diffuse paths after 4 diffuse bounces whatever max_bounces says)."""
+    return dict.fromkeys(BOUNCE_LIMITS, n)
+
+
 # The path state keeps 12 bits per counter (state.py); Blender's limits stop at 1024.
 MAX_BOUNCE_LIMIT = 4000
 
