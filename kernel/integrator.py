@@ -17,6 +17,7 @@ follows Cycles (settings.py). Each stage draws its numbers from the sampler's na
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
@@ -58,6 +59,9 @@ class BatchResult:
     feature_normal: np.ndarray | None = None  # (N, 3) Denoising Normal, camera space
 
 
+RAY_KINDS = ("camera", "bounce", "shadow", "light_geometry")
+
+
 class Outputs:
     """Per-work-item results of a batch, written as paths pass vertices or finish.
 
@@ -74,7 +78,10 @@ class Outputs:
         features: Features | None = None,
         depth: bool = True,
         normal: bool = True,
+        bounds: tuple[int, ...] = (),
     ) -> None:
+        """bounds: the first item of each batch after the first when the items are several
+        batches' (trace_batches): rays are then counted per batch."""
         self.radiance = np.zeros((3, n))
         # Cycles' Clamp Direct / Indirect (film_clamp_light): a contribution whose R + G + B
         # exceeds 3 x the limit is scaled down to it; direct = found at the camera's vertex
@@ -89,7 +96,8 @@ class Outputs:
         self.normal = np.zeros((3, n), F32) if normal else None
         self.cost = np.zeros(n) if track_cost else None
         self.features = features
-        self.rays = {"camera": 0, "bounce": 0, "shadow": 0, "light_geometry": 0}
+        self.bounds = bounds
+        self.rays = [dict.fromkeys(RAY_KINDS, 0) for _ in range(len(bounds) + 1)]
 
     def add(self, item: np.ndarray, contribution: np.ndarray, bounce: np.ndarray) -> None:
         """Add (3, N) float64 radiance found after `bounce` scatters (Cycles' bounce: straight
@@ -105,13 +113,27 @@ class Outputs:
         The mask indexes only when the rays per item are kept: indexing by a mask that changes
         from lane to lane costs 4.5 ns an element, counting it 0.04 (numpy 2.5)."""
         if where is not None:
-            self.rays[kind] += int(np.count_nonzero(where))
+            self._count_rays(kind, item, where, int(np.count_nonzero(where)))
             if self.cost is not None:
                 self.cost[item[np.flatnonzero(where)]] += 1.0
             return
-        self.rays[kind] += item.shape[0]
+        self._count_rays(kind, item, None, item.shape[0])
         if self.cost is not None:
             self.cost[item] += 1.0
+
+    def _count_rays(self, kind: str, item, where, total: int) -> None:
+        """Add `total` rays of `kind` to the batches of their items (one comparison per batch
+        boundary: the items of batch k are those from bounds[k - 1] on and before bounds[k])."""
+        if not self.bounds:
+            self.rays[0][kind] += total
+            return
+        at_or_past = [total]
+        for b in self.bounds:
+            later = item >= b
+            at_or_past.append(int(np.count_nonzero(later if where is None else later & where)))
+        at_or_past.append(0)
+        for k, rays in enumerate(self.rays):
+            rays[kind] += at_or_past[k] - at_or_past[k + 1]
 
 
 def bounce_of(state, lanes) -> np.ndarray:
@@ -131,12 +153,33 @@ def trace_batch(
     """Trace one path per (pixel, sample) pair; returns per-path radiance and alpha, and what
     is asked for: rays per path (track_cost), the camera hit's depth and normal, the denoising
     albedo and normal (features)."""
+    return trace_batches(ps, [(pixel, sample)], track_cost, features, depth, normal)[0]
+
+
+def trace_batches(
+    ps: PreparedScene,
+    batches: list[tuple[np.ndarray, np.ndarray]],
+    track_cost: bool = False,
+    features: bool = False,
+    depth: bool = True,
+    normal: bool = True,
+) -> list[BatchResult]:
+    """trace_batch for several (pixel, sample) batches in one wavefront: the last paths of one
+    batch go on beside the first of the next instead of through bounces of a few lanes each
+    (with every bounce limit at 64, a batch of 65536 paths on the Cornell box took 22 bounces,
+    half of them under 4000 lanes, each costing most of a full one's fixed ~0.7 ms). Each
+    batch's result is bit for bit what trace_batch gives it alone: a path's numbers depend on
+    its pixel and sample only."""
+    sizes = [p.shape[0] for p, _ in batches]
+    pixel = np.concatenate([p for p, _ in batches]) if len(batches) > 1 else batches[0][0]
+    sample = np.concatenate([s for _, s in batches]) if len(batches) > 1 else batches[0][1]
     n = pixel.shape[0]
     st = ps.settings
     clamp = (st.clamp_direct / ps.radiance_scale, st.clamp_indirect / ps.radiance_scale)
     camera_from_world = np.linalg.inv(ps.scene.camera.world_from_camera[:3, :3])
     features_state = Features(n, camera_from_world) if features else None
-    out = Outputs(n, track_cost, clamp, ps.has_holdout, features_state, depth, normal)
+    bounds = tuple(int(b) for b in np.cumsum(sizes)[:-1])
+    out = Outputs(n, track_cost, clamp, ps.has_holdout, features_state, depth, normal, bounds)
     lanes = min(n, LANES)
     seeds = ps.sampler.pixel_seeds(ps.scene.camera.frame_pixel(pixel))
     rev = ps.sampler.reversed_samples(sample)
@@ -149,19 +192,32 @@ def trace_batch(
         if paths.size == 0:
             break
         paths = bounce(ps, paths, out)
+    return _results(ps, out, pixel, sample, (0, *bounds, n))
+
+
+def _results(ps: PreparedScene, out: Outputs, pixel, sample, edges) -> list[BatchResult]:
+    """The BatchResult of each batch [edges[k], edges[k + 1]) of the items."""
     radiance = out.radiance * ps.radiance_scale
     # Non-finite samples, and samples whose square could overflow the film's float64 sum of
     # squares, are dropped and counted (film.stats["rejected_samples"]).
     finite = (np.abs(radiance) <= MAX_SAMPLE).all(axis=0)
-    rejected = int(n - np.count_nonzero(finite))
-    if rejected:
+    if not finite.all():
         radiance[:, ~finite] = 0.0
     f = out.features
-    return BatchResult(
-        pixel, sample, radiance.T, out.alpha, out.depth,
-        None if out.normal is None else out.normal.T, out.cost, out.rays,
-        rejected, out.holdout, f.albedo.T if f else None, f.normal.T if f else None,
-    )  # fmt: skip
+
+    def part(a, lo, hi):
+        return None if a is None else a[..., lo:hi]
+
+    results = []
+    for k, (lo, hi) in enumerate(pairwise(edges)):
+        results.append(BatchResult(
+            pixel[lo:hi], sample[lo:hi], radiance[:, lo:hi].T, out.alpha[lo:hi],
+            part(out.depth, lo, hi), None if out.normal is None else out.normal[:, lo:hi].T,
+            part(out.cost, lo, hi), out.rays[k], int(hi - lo - np.count_nonzero(finite[lo:hi])),
+            part(out.holdout, lo, hi), f.albedo[:, lo:hi].T if f else None,
+            f.normal[:, lo:hi].T if f else None,
+        ))  # fmt: skip
+    return results
 
 
 def camera_paths(ps, pixel, seeds, rev, start: int, k: int, out: Outputs) -> PathState:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from . import scene as scene_module
-from .integrator import BatchResult, trace_batch
+from .integrator import BatchResult, trace_batch, trace_batches
 from .prepare import PreparedScene
 from .settings import RenderSettings
 
@@ -353,6 +353,9 @@ def _no_delay(sock: socket.socket) -> None:
 
 
 RELEASED = "released"  # a worker's reply to "release"
+# A worker traces up to this many of the batches waiting in its connection in one wavefront
+# (integrator.trace_batches): one batch's last paths then go on beside the next one's first.
+TOGETHER = 2
 
 
 def serve(address, key: bytes) -> None:
@@ -362,9 +365,10 @@ def serve(address, key: bytes) -> None:
     with socket.socket(fileno=os.dup(conn.fileno())) as sock:  # the same socket, one more fd
         _no_delay(sock)
     prepared = reply = None
+    held = None  # a message read while looking for batches to trace together
     try:
-        while conn.poll(IDLE_SECONDS):
-            message = conn.recv()
+        while held is not None or conn.poll(IDLE_SECONDS):
+            message, held = (held, None) if held is not None else (conn.recv(), None)
             if message[0] == "stop":
                 return
             if message[0] == "scene":
@@ -375,7 +379,15 @@ def serve(address, key: bytes) -> None:
                 _trim_heap()
                 conn.send(RELEASED)
             else:
-                conn.send(_traced(prepared, reply, message))
+                batches = [message]
+                while len(batches) < TOGETHER and conn.poll(0):
+                    message = conn.recv()
+                    if message[0] != "batch":
+                        held = message
+                        break
+                    batches.append(message)
+                for answer in _traced(prepared, reply, batches):
+                    conn.send(answer)
     except (EOFError, OSError):
         return  # the parent has gone
 
@@ -395,22 +407,27 @@ def _prepared(wire, settings: dict) -> PreparedScene:
     return PreparedScene(scene_from_wire(unshare(wire)), RenderSettings(**settings))
 
 
-def _traced(prepared: PreparedScene, reply: np.ndarray | None, message):
-    """A batch's result as plain fields, its radiance written to slot `slot` of the reply area
-    (or sent along if it does not fit), then the slot; or the error to re-raise in the
-    parent."""
-    _, pixel, sample, slot, *track = message
+def _traced(prepared: PreparedScene, reply: np.ndarray | None, messages: list) -> list:
+    """The answers to batch messages traced together (trace_batches): per batch, its result
+    as plain fields, its radiance written to slot `slot` of the reply area (or sent along if it
+    does not fit), then the slot; or the one error to re-raise in the parent."""
+    track = messages[0][4:]
     try:
-        res = trace_batch(prepared, unpack(pixel), unpack(sample), *track)
-        # All but the work items, which the parent keeps: a fifth less to send.
-        fields = [getattr(res, f.name) for f in dataclasses.fields(res)[2:]]
-        n = res.radiance.shape[0]
-        if reply is not None and n <= reply.shape[1]:
-            reply[slot, :n] = res.radiance
-            fields[0] = (_IN_REPLY, n)
-        return (*map(pack, fields), slot)
+        batches = [(unpack(pixel), unpack(sample)) for _, pixel, sample, *_ in messages]
+        results = trace_batches(prepared, batches, *track)
     except Exception as exc:  # noqa: BLE001 - the parent re-raises it for the batch
-        return RuntimeError(f"{type(exc).__name__}: {exc}")
+        return [RuntimeError(f"{type(exc).__name__}: {exc}")]
+    return [_answer(res, reply, m[3]) for res, m in zip(results, messages, strict=True)]
+
+
+def _answer(res: BatchResult, reply: np.ndarray | None, slot: int) -> tuple:
+    # All but the work items, which the parent keeps: a fifth less to send.
+    fields = [getattr(res, f.name) for f in dataclasses.fields(res)[2:]]
+    n = res.radiance.shape[0]
+    if reply is not None and n <= reply.shape[1]:
+        reply[slot, :n] = res.radiance
+        fields[0] = (_IN_REPLY, n)
+    return (*map(pack, fields), slot)
 
 
 # ---- batches on the wire -------------------------------------------------------------------
@@ -607,7 +624,8 @@ def batch_executor(
     )
     if processes:
         # Under a time limit the batches in flight at its end are dropped (a render's tiles)
-        # or waited for (the kernel's own loop): one each, not two, is lost or waited for.
-        depth = 1 if settings.time_limit else 2
+        # or waited for (the kernel's own loop): one each is lost or waited for. Otherwise two
+        # for each batch a worker traces together, so that the next ones already wait.
+        depth = 1 if settings.time_limit else 2 * TOGETHER
         return ProcessBatches(prepared.scene, prepared.settings, settings.threads, track, depth)
     return ThreadBatches(prepared, settings.threads, track)

@@ -13,7 +13,17 @@ import numpy as np
 import pytest
 
 from ember.kernel import Renderer, RenderSettings, render, scenes
-from ember.kernel.workers import ProcessBatches, pack, scene_from_wire, scene_to_wire, unpack
+from ember.kernel.integrator import trace_batch, trace_batches
+from ember.kernel.prepare import PreparedScene
+from ember.kernel.settings import every_bounce_limit
+from ember.kernel.workers import (
+    TOGETHER,
+    ProcessBatches,
+    pack,
+    scene_from_wire,
+    scene_to_wire,
+    unpack,
+)
 
 SIZE = 24
 
@@ -68,9 +78,30 @@ def test_batches_sent_ahead_give_the_image_of_one_at_a_time(scene, monkeypatch) 
     assert max(most_pending) == 1
     most_pending.clear()
     ahead = render(scene, settings)
-    assert max(most_pending) == 2  # a worker had its next batch waiting
+    # A worker had its next batches waiting: it traces TOGETHER of them in one wavefront.
+    assert max(most_pending) == 2 * TOGETHER
     np.testing.assert_array_equal(ahead.sum, one.sum)
     np.testing.assert_array_equal(ahead.count, one.count)
+    assert ahead.stats["rays"] == one.stats["rays"]
+
+
+def test_batches_traced_together_give_each_its_own_result(scene) -> None:
+    """trace_batches over three batches (of different sizes and sample indices) gives each
+    batch bit for bit what trace_batch gives it alone, rays per kind and per path included."""
+    ps = PreparedScene(scene, RenderSettings(samples=4, seed=3, **every_bounce_limit(64)))
+    n = scene.camera.width * scene.camera.height
+    batches = [
+        (np.arange(n), np.zeros(n, np.int64)),
+        (np.arange(n)[::-1].copy(), np.full(n, 1, np.int64)),
+        (np.arange(0, n, 3), np.full(-(-n // 3), 7, np.int64)),
+    ]
+    together = trace_batches(ps, batches, track_cost=True)
+    for (pixel, sample), mine in zip(batches, together, strict=True):
+        alone = trace_batch(ps, pixel, sample, track_cost=True)
+        for field in ("pixel", "sample", "radiance", "alpha", "depth", "normal", "cost"):
+            np.testing.assert_array_equal(getattr(mine, field), getattr(alone, field))
+        assert mine.rays == alone.rays and mine.rejected == alone.rejected
+    assert together[2].rays["camera"] == batches[2][0].size
 
 
 @pytest.mark.parametrize(
@@ -104,10 +135,9 @@ def test_a_uniform_batch_crosses_in_a_few_bytes() -> None:
 
 def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -> None:
     """The worker writes a batch's radiance to its slot and replies in a few bytes; the parent
-    copies the slot's rows out, equal bit for bit to what the batch traced. A batch larger than
-    a slot sends its radiance along instead."""
-    from ember.kernel.integrator import trace_batch
-    from ember.kernel.prepare import PreparedScene
+    copies the slot's rows out, equal bit for bit to what the batch traced, each batch in its
+    own slot when two are traced together. A batch larger than a slot sends its radiance along
+    instead."""
     from ember.kernel.workers import ReplyArea, SharedArrays, _traced
 
     settings = RenderSettings(samples=4)
@@ -119,13 +149,19 @@ def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -
     try:
         fits, small = ReplyArea(shared, 2, pixel.size), ReplyArea(shared, 2, pixel.size - 1)
         message = ("batch", pack(pixel), pack(sample), 1, *track)
-        reply = _traced(prepared, ReplyArea.mapped(fits.description), message)
+        (reply,) = _traced(prepared, ReplyArea.mapped(fits.description), [message])
         # Alpha crosses (8 bytes a path: some camera rays leave the open box), radiance not.
         assert len(pickle.dumps(reply)) < want.nbytes / 2 and reply[-1] == 1
         got = fits.collect(reply)[0]
         assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
-        sent = _traced(prepared, ReplyArea.mapped(small.description), message)
+        (sent,) = _traced(prepared, ReplyArea.mapped(small.description), [message])
         assert unpack(small.collect(sent)[0]).tobytes() == want.tobytes()
+        other = trace_batch(prepared, pixel, sample + 1, *track).radiance
+        second = ("batch", pack(pixel), pack(sample + 1), 0, *track)
+        replies = _traced(prepared, ReplyArea.mapped(fits.description), [message, second])
+        assert [r[-1] for r in replies] == [1, 0]
+        got = [fits.collect(r)[0] for r in replies]
+        assert got[0].tobytes() == want.tobytes() and got[1].tobytes() == other.tobytes()
     finally:
         shared.remove()
 
