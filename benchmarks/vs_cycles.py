@@ -53,6 +53,7 @@ from ember.examples import cornell_box
 from ember.kernel import Renderer, RenderSettings
 from ember.kernel.film import FilmLayout
 from ember.kernel.settings import every_bounce_limit
+from ember.kernel.workers import TOGETHER
 
 TITLES = {
     "cornell_large": "Cornell box, ceiling-sized light",
@@ -175,8 +176,12 @@ def kernel_speed(name: str, args, layout: FilmLayout) -> dict:
     # Every bounce limit, as the F12 renders are configured (cycles_compare.configure_ember).
     settings = RenderSettings(samples=args.kernel_spp, threads=args.threads,
                               **every_bounce_limit(args.bounces))  # fmt: skip
-    # Recording needs the queries in this process: threads (the rays are the same either way).
-    recorded = Renderer(scene, replace(settings, workers="threads"), layout=layout)
+    # Recording needs the queries in this process: threads (the rays are the same either way),
+    # in batches of the wavefronts the workers trace (TOGETHER batches at a time): the same
+    # queries, grouped as the kernel render sends them to Embree.
+    wavefront = settings.batch_size * TOGETHER
+    recorded = Renderer(scene, replace(settings, workers="threads", batch_size=wavefront),
+                        layout=layout)  # fmt: skip
     records: list = []
     recorded.prepared.accel.recorder = records
     for _ in recorded.passes():

@@ -8,7 +8,8 @@ for minutes or being killed by the system. The estimate adds, for the largest ti
   alone", measured 22 B/px at 4K with Combined only: 16 for the frame, the rest the tile's);
 - Ember's film of the tile (FilmLayout.bytes_per_pixel; the adaptive pilot's half film too);
 - the tile's pass buffers (ResultWriter: 4-byte floats per channel);
-- the batches in flight: one per thread and one being splatted, BATCH_BYTES_PER_PATH each path.
+- the batches in flight: those tracing (in worker processes, TOGETHER per worker) and one being
+  splatted, BATCH_BYTES_PER_PATH each path.
 The scene, its BVHs and Blender itself are already resident when this runs (after export and
 preparation), so the figure the system reports as available has paid for them.
 """
@@ -20,6 +21,7 @@ from pathlib import Path
 
 from ..kernel import RenderSettings, TiledRender
 from ..kernel.render import PILOT_HALF_LAYOUT, film_layout
+from ..kernel.workers import TOGETHER
 
 # Peak memory of tracing one batch, per path: measured 190 B/path for 65536 paths of the
 # 1080p Cornell box (benchmarks/memory.py: peak RSS growth around integrator.trace_batch, its
@@ -56,9 +58,10 @@ def estimate(tiled: TiledRender, settings: RenderSettings, channels: int) -> Mem
     film = layout.bytes_per_pixel(tile_h, tile_w) * tile
     if settings.noise_target > 0:
         film += PILOT_HALF_LAYOUT.bytes_per_pixel(tile_h, tile_w) * tile
-    batches = (settings.threads + 1) * settings.batch_size * BATCH_BYTES_PER_PATH
-    blender = 4.0 * channels * (tiled.pixels + tile)
     processes = settings.threads >= 2 and settings.workers != "threads"
+    tracing = settings.threads * (TOGETHER if processes else 1)
+    batches = (tracing + 1) * settings.batch_size * BATCH_BYTES_PER_PATH
+    blender = 4.0 * channels * (tiled.pixels + tile)
     workers = settings.threads * WORKER_PROCESS_BYTES if processes else 0.0
     return MemoryEstimate(blender, film, 4.0 * channels * tile, batches, workers)
 
