@@ -85,7 +85,8 @@ class PathState:
 @dataclass
 class SurfaceInteraction:
     """Where N paths hit a surface, with their path data: what the BSDF layer, light sampling
-    and the next bounce read."""
+    and the next bounce read. The interactions of paths that end at an emitter, which only
+    emission reads, leave p, ns, offset, kind and albedo None (surface_interaction)."""
 
     lane: np.ndarray  # (N,) lane of each hit in the bounce's PathState (for rarely read data)
     item: np.ndarray  # (N,) work item
