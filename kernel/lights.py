@@ -174,7 +174,8 @@ def with_solid_angle_pdf(pdf, pmf, spherical, sph, omega) -> np.ndarray:
     if sph is None:
         return pdf
     lanes = sph[0]
-    with np.errstate(divide="ignore", over="ignore"):
+    # Lanes that do not sample by solid angle may have omega 0 (0 / 0): their pdf is kept.
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
         pdf[lanes] = np.where(spherical[lanes], select(pmf, lanes) / omega, pdf[lanes])
     return pdf
 
