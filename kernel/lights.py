@@ -118,6 +118,12 @@ def _same_layout(value, field: np.ndarray) -> bool:
     return value.shape == field.shape and value.dtype == field.dtype
 
 
+def may_use_solid_angle(enabled: bool, solid_angle_ok: np.ndarray | None) -> bool:
+    """Can any lane sample a planar emitter by solid angle (else area sampling alone is done,
+    and read)? enabled: light_sampling is "solid_angle"; solid_angle_ok as solid_angle_lanes'."""
+    return enabled and (solid_angle_ok is None or bool(solid_angle_ok.any()))
+
+
 def solid_angle_lanes(may: bool, p, p0, ng, extent2, solid_angle_ok, subtended,
                       max_omega: float = MAX_SPHERICAL_AREA):  # fmt: skip
     """Which lanes sample a planar emitter by solid angle, (N,) bool, and what `subtended`
@@ -310,10 +316,6 @@ class TriangleEmitters:
     def pmf_of(self, idx: np.ndarray) -> np.ndarray:
         return columns(self.pmf32, idx)
 
-    def _may_use_solid_angle(self, solid_angle_ok: np.ndarray | None) -> bool:
-        """Can any lane sample by solid angle (else area sampling alone is done, and read)?"""
-        return self.solid_angle and (solid_angle_ok is None or bool(solid_angle_ok.any()))
-
     def _spherical(self, p, p0, e1, e2, ng, edge2, solid_angle_ok=None):
         """solid_angle_lanes for triangles: the spherical triangles of the lanes considered,
         (lanes, (a, b, c, omega)), or None. Lanes not solid_angle_ok (an (N,) bool, or None
@@ -325,7 +327,13 @@ class TriangleEmitters:
             return sph, sph[3]
 
         return solid_angle_lanes(
-            self._may_use_solid_angle(solid_angle_ok), p, p0, ng, edge2, solid_angle_ok, subtended
+            may_use_solid_angle(self.solid_angle, solid_angle_ok),
+            p,
+            p0,
+            ng,
+            edge2,
+            solid_angle_ok,
+            subtended,
         )
 
     def pdf(self, idx: np.ndarray, p_from: np.ndarray, dist: np.ndarray, cos_l: np.ndarray,
@@ -335,7 +343,7 @@ class TriangleEmitters:
         same solid_angle_ok as `sample`'s)."""
         pmf = self.pmf_of(idx)
         pdf = area_pdf(pmf, columns(self.table[self.AREA], idx), dist, cos_l)
-        if not self._may_use_solid_angle(solid_angle_ok):
+        if not may_use_solid_angle(self.solid_angle, solid_angle_ok):
             return pdf  # area sampling only: the triangles' geometry is not read
         g = columns(self.table[: self.NG.stop], idx)
         spherical, sph = self._spherical(
@@ -580,16 +588,12 @@ class LightSampler:
     hit to BSDF sampling; delta lights, which no BSDF ray reaches, are still sampled."""
 
     def __init__(
-        self, triangles, points, suns, world, environment=None, include_area: bool = True,
-        rectangles=None,
+        self, triangles, rectangles, points, suns, world, environment=None,
+        include_area: bool = True,
     ) -> None:  # fmt: skip
-        """rectangles: RectangleEmitters (rectangles.py), or None for none."""
+        """rectangles: RectangleEmitters (rectangles.py)."""
         self.triangles, self.points, self.suns, self.world = triangles, points, suns, world
         self.environment = environment
-        if rectangles is None:
-            from .rectangles import RectangleEmitters
-
-            rectangles = RectangleEmitters.none()
         self.rectangles = rectangles
         w_tri = triangles.power
         w_rect = rectangles.power
@@ -681,12 +685,12 @@ class LightSampler:
         if t == 0:
             return self.rectangles.pdf(entry, p_from, dist, cos_l, solid_angle_ok)
         pdf = np.empty(entry.shape[0], F32)
-        for emitters, lanes in ((self.triangles, np.flatnonzero(entry < t)),
-                                (self.rectangles, np.flatnonzero(entry >= t))):  # fmt: skip
+        parts = ((self.triangles, np.flatnonzero(entry < t), 0),
+                 (self.rectangles, np.flatnonzero(entry >= t), t))  # fmt: skip
+        for emitters, lanes, first in parts:
             if lanes.size:
                 ok = None if solid_angle_ok is None else solid_angle_ok[lanes]
-                local = entry[lanes] - (0 if emitters is self.triangles else t)
                 pdf[lanes] = emitters.pdf(
-                    local, gather(p_from, lanes), dist[lanes], cos_l[lanes], ok
+                    entry[lanes] - first, gather(p_from, lanes), dist[lanes], cos_l[lanes], ok
                 )
         return pdf

@@ -211,12 +211,12 @@ class PreparedScene:
             TriangleEmitters(
                 emitters.take(singles), radiance[singles], two_sided[singles], solid_angle, textured
             ),
+            rectangles,
             PointEmitters(points),
             SunEmitters(suns, frame.radius),
             WorldEmitter(np.asarray(scene.world_radiance) / r_scale, frame.radius),
             environment,
             include_area=st.strategy != "bsdf",
-            rectangles=rectangles,
         )
         # Emitter entry of each main-BVH and light-BVH triangle, for the MIS pdf lookup.
         self.entry_of_prim = np.full(self.tris.size, -1, np.int64)

@@ -16,6 +16,7 @@ import numpy as np
 from .lights import (
     area_pdf,
     channel_sum,
+    may_use_solid_angle,
     put_solid_angle_samples,
     solid_angle_lanes,
     surface_sample_pdf,
@@ -41,17 +42,9 @@ def pair_rectangles(corners: np.ndarray, group: np.ndarray) -> np.ndarray:
     one quad share them), the same normal, the same `group` (T,) (an emitter's radiance and
     sidedness, or -1: never paired), and right-angle corners opposite across the diagonal.
     Every triangle is in at most one pair."""
-    t = corners.shape[0]
-    if t < 2:
+    if corners.shape[0] < 2:
         return np.zeros((0, 2), np.int64)
-    # The corner opposite each edge, the edge's ends, and whether the angle there is right.
-    best = np.full(t, -1)
-    for r in range(3):
-        a, b = corners[:, (r + 1) % 3], corners[:, (r + 2) % 3]
-        la, lb = a - corners[:, r], b - corners[:, r]
-        na, nb = np.linalg.norm(la, axis=1), np.linalg.norm(lb, axis=1)
-        right = np.abs((la * lb).sum(axis=1)) <= RECTANGLE_TOLERANCE * na * nb
-        best = np.where((best < 0) & right & (na > 0) & (nb > 0), r, best)
+    best = _right_corners(corners)
     candidates = np.flatnonzero((best >= 0) & (group >= 0))
     if candidates.size < 2:
         return np.zeros((0, 2), np.int64)
@@ -78,6 +71,19 @@ def pair_rectangles(corners: np.ndarray, group: np.ndarray) -> np.ndarray:
     return np.stack([candidates[i[ok]], candidates[j[ok]]], axis=1)
 
 
+def _right_corners(corners: np.ndarray) -> np.ndarray:
+    """(T,) the corner (0, 1 or 2) of each of (T, 3, 3) triangles with a right angle (within
+    RECTANGLE_TOLERANCE of its cosine), or -1 for none."""
+    best = np.full(corners.shape[0], -1)
+    for r in range(3):
+        la = corners[:, (r + 1) % 3] - corners[:, r]
+        lb = corners[:, (r + 2) % 3] - corners[:, r]
+        na, nb = np.linalg.norm(la, axis=1), np.linalg.norm(lb, axis=1)
+        right = np.abs((la * lb).sum(axis=1)) <= RECTANGLE_TOLERANCE * na * nb
+        best = np.where((best < 0) & right & (na > 0) & (nb > 0), r, best)
+    return best
+
+
 def _lexically_less(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N,) bool: is row a[k] before row b[k] in (x, y, z) order?"""
     less = np.zeros(a.shape[0], bool)
@@ -93,13 +99,11 @@ def rectangle_frames(corners: np.ndarray, pairs: np.ndarray):
     at the first triangle's right angle, x and y along its legs (y made exactly orthogonal),
     z = x cross y: the triangle's right-handed normal, as its legs follow its corners' order."""
     tri = corners[pairs[:, 0]]
-    legs = [(tri[:, (r + 1) % 3] - tri[:, r], tri[:, (r + 2) % 3] - tri[:, r]) for r in range(3)]
-    cos = [np.abs((a * b).sum(1)) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-           for a, b in legs]  # fmt: skip
-    r = np.argmin(cos, axis=0)
-    corner = tri[np.arange(tri.shape[0]), r]
-    la = np.choose(r[:, None], [a for a, _ in legs])
-    lb = np.choose(r[:, None], [b for _, b in legs])
+    rows = np.arange(tri.shape[0])
+    r = _right_corners(tri)  # every paired triangle has one
+    corner = tri[rows, r]
+    la = tri[rows, (r + 1) % 3] - corner
+    lb = tri[rows, (r + 2) % 3] - corner
     len_x = np.linalg.norm(la, axis=1)
     x = la / len_x[:, None]
     y = lb - (lb * x).sum(1, keepdims=True) * x
@@ -132,15 +136,6 @@ class RectangleEmitters:
         self.pmf = np.zeros(self.size)
         self.pmf32 = self.pmf.astype(F32)
 
-    @staticmethod
-    def none() -> RectangleEmitters:
-        z = np.zeros((0, 3))
-        return RectangleEmitters((z, z, z, z, np.zeros(0), np.zeros(0)), z, np.zeros(0),
-                                 np.zeros(0), False)  # fmt: skip
-
-    def _may_use_solid_angle(self, solid_angle_ok: np.ndarray | None) -> bool:
-        return self.solid_angle and (solid_angle_ok is None or bool(solid_angle_ok.any()))
-
     def _spherical(self, p, g, solid_angle_ok):
         """solid_angle_lanes for rectangles: (lanes, SphericalRectangle) or None."""
 
@@ -151,7 +146,7 @@ class RectangleEmitters:
             )  # fmt: skip
             return r, r.omega
 
-        may = self._may_use_solid_angle(solid_angle_ok)
+        may = may_use_solid_angle(self.solid_angle, solid_angle_ok)
         return solid_angle_lanes(may, p, g[self.CORNER], g[self.Z], g[self.DIAG2], solid_angle_ok,
                                  subtended, MAX_RECTANGLE_AREA)  # fmt: skip
 
@@ -183,7 +178,7 @@ class RectangleEmitters:
         cos_l at the light: the sampler's own decision, from the same stored numbers."""
         pmf = columns(self.pmf32, idx)
         pdf = area_pdf(pmf, columns(self.table[self.AREA], idx), dist, cos_l)
-        if not self._may_use_solid_angle(solid_angle_ok):
+        if not may_use_solid_angle(self.solid_angle, solid_angle_ok):
             return pdf
         g = columns(self.table, idx)
         spherical, sph = self._spherical(p_from, g, solid_angle_ok)
