@@ -238,8 +238,7 @@ class Film:
         index = slot[kept] * self.width + pixel[kept] % self.width
         where, local, n = _footprint(index)
         sq = radiance[kept] * radiance[kept]
-        inc = np.stack([np.bincount(local, sq[:, c], n) for c in range(3)], axis=1)
-        return [(self.sum_sq, where, inc)]
+        return [(self.sum_sq, where, _PerPixel(local, n).channels(sq))]
 
     def _moments_of_rows(self, lo: int, hi: int) -> np.ndarray:
         """(hi - lo, W, 3) sums of squares of rows [lo, hi), which must all be kept (kept rows
@@ -368,11 +367,16 @@ class Film:
         return var[1:-1] / (mu2 + REL_EPS)
 
 
-def _footprint(pixel: np.ndarray) -> tuple[slice | np.ndarray, np.ndarray, int]:
+def _footprint(pixel: np.ndarray) -> tuple[slice | np.ndarray, np.ndarray | None, int]:
     """(where, local, n): the accumulator entries a batch touches, each sample's index among
-    them, and how many. Only those entries are accumulated, not the whole film: a batch covers
-    a run of consecutive pixels (render.py), and bincount over all 2M pixels of a 1080p film
-    cost ~90 ms per batch. Scattered batches fall back to their unique pixels."""
+    them (None for a run: pixels lo, lo + 1, ... once each, the samples' own order), and how
+    many. Only those entries are accumulated, not the whole film: a batch covers a run of
+    consecutive pixels (render.py), and bincount over all 2M pixels of a 1080p film cost ~90 ms
+    per batch. Scattered batches fall back to their unique pixels."""
+    first, size = int(pixel[0]), pixel.size
+    # A uniform render's batches are runs: one pass tells (min and max would take two more).
+    if int(pixel[-1]) - first == size - 1 and (size == 1 or (np.diff(pixel) == 1).all()):
+        return slice(first, first + size), None, size
     lo, hi = int(pixel.min()), int(pixel.max()) + 1
     if hi - lo <= 4 * pixel.size:
         return slice(lo, hi), pixel - lo, hi - lo
@@ -382,12 +386,12 @@ def _footprint(pixel: np.ndarray) -> tuple[slice | np.ndarray, np.ndarray, int]:
 
 class _PerPixel:
     """Sums of a batch's per-sample values over the pixels of its footprint (local indices in
-    [0, n)). A batch of one sample each of a run of pixels, in order (a uniform render's
-    batches), has its sums already: the values themselves, without a bincount per channel."""
+    [0, n); None: a run, one sample each of the n pixels in order, whose sums are the values
+    themselves, without a bincount per channel)."""
 
-    def __init__(self, local: np.ndarray, n: int) -> None:
+    def __init__(self, local: np.ndarray | None, n: int) -> None:
         self.local, self.n = local, n
-        self.run = local.size == n and local[0] == 0 and bool((np.diff(local) == 1).all())
+        self.run = local is None
 
     def total(self, values: np.ndarray | None) -> np.ndarray:
         """(n,) sums of (N,) values (None: of ones, the sample counts)."""

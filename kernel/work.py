@@ -49,7 +49,13 @@ class SampleRange:
         n = self.pixels
         first, end = self.start * n, self.stop * n
         for b0 in range(first, end, batch):
-            flat = np.arange(b0, min(b0 + batch, end), dtype=np.int64)
+            b1 = min(b0 + batch, end)
+            s0 = b0 // n
+            if b1 <= (s0 + 1) * n:  # one sample index: no int64 division per pair
+                pixel = np.arange(b0 - s0 * n, b1 - s0 * n, dtype=np.int64)
+                yield pixel, np.full(b1 - b0, s0, np.int64)
+                continue
+            flat = np.arange(b0, b1, dtype=np.int64)
             yield flat % n, flat // n
 
     def split(self, parts: int) -> list[SampleRange]:

@@ -448,11 +448,12 @@ def pack(value):
         return value
     flat = value.reshape(-1)
     first = flat[0]
-    if value.dtype == np.int64 and value.ndim == 1:
+    # Each whole-array test only where its first two elements pass it (one pass, not two).
+    if value.dtype == np.int64 and value.ndim == 1 and flat[1] - first == 1:
         if flat[-1] - first == flat.size - 1 and (np.diff(flat) == 1).all():
             return (_PACKED, "run", int(first), value.shape, "int64", None)
     bits = flat.view(f"u{value.dtype.itemsize}")  # bit for bit: -0.0 is not 0.0
-    if (bits == bits[0]).all():  # the value kept as an array of one: NaN payloads too
+    if bits[1] == bits[0] and (bits == bits[0]).all():  # kept as an array of one: NaNs too
         return (_PACKED, "same", 0, value.shape, value.dtype.str, flat[:1].copy())
     if value.dtype == np.int64 and 0 <= flat.min() and flat.max() <= _INT32_MAX:
         return (_PACKED, "int32", 0, value.shape, "int64", value.astype(np.int32))
