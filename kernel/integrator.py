@@ -122,18 +122,16 @@ class Outputs:
             self.cost[item] += 1.0
 
     def _count_rays(self, kind: str, item, where, total: int) -> None:
-        """Add `total` rays of `kind` to the batches of their items (one comparison per batch
-        boundary: the items of batch k are those from bounds[k - 1] on and before bounds[k])."""
+        """Add `total` rays of `kind` to the batches of their items (the items of batch k are
+        those from bounds[k - 1] on and before bounds[k]). Lanes hold their paths in item
+        order (state.py), so each batch's lanes are one slice, found by bisection."""
         if not self.bounds:
             self.rays[0][kind] += total
             return
-        at_or_past = [total]
-        for b in self.bounds:
-            later = item >= b
-            at_or_past.append(int(np.count_nonzero(later if where is None else later & where)))
-        at_or_past.append(0)
+        edges = [0, *np.searchsorted(item, self.bounds).tolist(), item.shape[0]]
         for k, rays in enumerate(self.rays):
-            rays[kind] += at_or_past[k] - at_or_past[k + 1]
+            lo, hi = edges[k], edges[k + 1]
+            rays[kind] += hi - lo if where is None else int(np.count_nonzero(where[lo:hi]))
 
 
 def bounce_of(state, lanes) -> np.ndarray:

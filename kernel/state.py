@@ -5,9 +5,11 @@ paths, decides which of those that hit a surface go on (integrator.vertex_fate),
 into a SurfaceInteraction together with their path data (throughput, work item, sampler keys,
 depth), and builds the next bounce's PathState from it: a path's data moves once per bounce,
 by one gather, and nothing is scattered back. Finished lanes are refilled with new camera
-paths (integrator.py), so each bounce runs at near full width. Geometry and directions are
-float32; throughput is float64 (with the radiance it multiplies, it keeps noise-free
-estimators exact to float64 rounding: the furnace tests hold to 1e-12).
+paths (integrator.py), so each bounce runs at near full width. Lanes keep the order their paths
+started in (gathers take ascending lanes, new paths are appended), so their work items ascend:
+integrator.Outputs finds each batch's lanes as one slice when several are traced together.
+Geometry and directions are float32; throughput is float64 (with the radiance it multiplies,
+it keeps noise-free estimators exact to float64 rounding: the furnace tests hold to 1e-12).
 """
 
 from __future__ import annotations
