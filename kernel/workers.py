@@ -205,10 +205,10 @@ class ProcessBatches:
     batches per worker are sent ahead (the renderer keeps `in_flight` of them in flight): with
     the next batch already waiting in its connection, a worker goes straight on from one batch
     to the next instead of idling while the parent receives, splats and sends (5-12% of a
-    worker's time on the Cornell box with one batch each). A batch's radiance comes back
-    through the worker's reply area, `depth` slots of shared memory (ReplyArea), instead of
-    the connection: 1.5 MB a batch cost the parent 2.3 ms to receive and unpickle, a copy out
-    of the slot 0.2."""
+    worker's time on the Cornell box with one batch each). A batch's radiance and alpha come
+    back through the worker's reply area, `depth` slots of shared memory (ReplyArea), instead
+    of the connection: 1.5 MB of radiance a batch cost the parent 2.3 ms to receive and
+    unpickle, a copy out of the slot 0.2."""
 
     def __init__(
         self,
@@ -425,8 +425,9 @@ def _answer(res: BatchResult, reply: np.ndarray | None, slot: int) -> tuple:
     fields = [getattr(res, f.name) for f in dataclasses.fields(res)[2:]]
     n = res.radiance.shape[0]
     if reply is not None and n <= reply.shape[1]:
-        reply[slot, :n] = res.radiance
-        fields[0] = (_IN_REPLY, n)
+        reply[slot, :n, :3] = res.radiance
+        reply[slot, :n, 3] = res.alpha
+        fields[0] = fields[1] = (_IN_REPLY, n)
     return (*map(pack, fields), slot)
 
 
@@ -540,14 +541,16 @@ _IN_REPLY = "__ember_in_reply_area__"  # a result field left in the reply area: 
 
 
 class ReplyArea:
-    """A worker's radiance replies: `slots` (capacity, 3) float64 arrays in one shared file
-    (SharedArrays' folder, removed with it). The parent gives each batch it sends a free slot;
-    the worker writes the batch's radiance there and replies with the slot; the parent copies
-    the rows out before the slot goes to another batch."""
+    """A worker's radiance and alpha replies: `slots` (capacity, 4) float64 arrays in one
+    shared file (SharedArrays' folder, removed with it). The parent gives each batch it sends a
+    free slot; the worker writes the batch's radiance and alpha there (alpha through the
+    connection took 1.4% of a worker's time on the Cornell box, whose front is open) and
+    replies with the slot; the parent copies the rows out before the slot goes to another
+    batch."""
 
     def __init__(self, shared: SharedArrays, slots: int, capacity: int) -> None:
         try:
-            self.array = shared.new_file((slots, capacity, 3), np.float64)
+            self.array = shared.new_file((slots, capacity, 4), np.float64)
         except OSError:  # no room (a container's small /dev/shm): results use the connection
             self.array = None
         a = self.array
@@ -561,11 +564,12 @@ class ReplyArea:
         return np.memmap(description["path"], np.float64, "r+", shape=tuple(description["shape"]))
 
     def collect(self, reply: tuple) -> tuple:
-        """A worker's reply with its radiance copied out of the slot the reply names."""
+        """A worker's reply with its radiance and alpha copied out of the slot it names."""
         field = reply[0]
         if not (isinstance(field, tuple) and len(field) == 2 and field[0] == _IN_REPLY):
             return reply
-        return (np.array(self.array[reply[-1], : field[1]]), *reply[1:])  # a plain copy
+        rows = self.array[reply[-1], : field[1]]
+        return (np.array(rows[:, :3]), np.array(rows[:, 3]), *reply[2:])  # plain copies
 
 
 # ---- the scene as plain data ----------------------------------------------------------------

@@ -134,34 +134,40 @@ def test_a_uniform_batch_crosses_in_a_few_bytes() -> None:
 
 
 def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -> None:
-    """The worker writes a batch's radiance to its slot and replies in a few bytes; the parent
-    copies the slot's rows out, equal bit for bit to what the batch traced, each batch in its
-    own slot when two are traced together. A batch larger than a slot sends its radiance along
-    instead."""
+    """The worker writes a batch's radiance and alpha to its slot and replies in a few bytes;
+    the parent copies the slot's rows out, equal bit for bit to what the batch traced, each
+    batch in its own slot when two are traced together. A batch larger than a slot sends them
+    along instead."""
     from ember.kernel.workers import ReplyArea, SharedArrays, _traced
 
     settings = RenderSettings(samples=4)
     prepared = PreparedScene(scene, settings)
     pixel, sample = np.arange(SIZE * SIZE), np.full(SIZE * SIZE, 3, np.int64)
     track = (False, False, False, False)  # an F12 render's: radiance and alpha only
-    want = trace_batch(prepared, pixel, sample, *track).radiance
+    want = trace_batch(prepared, pixel, sample, *track)
+    # Some camera rays leave the open box: alpha is not one value the connection packs small.
+    assert np.unique(want.alpha).size > 1
+
+    def same(got: tuple, res) -> bool:
+        radiance, alpha = (unpack(a) for a in got[:2])
+        return all(a.dtype == b.dtype and a.tobytes() == b.tobytes()
+                   for a, b in ((radiance, res.radiance), (alpha, res.alpha)))  # fmt: skip
+
     shared = SharedArrays()
     try:
         fits, small = ReplyArea(shared, 2, pixel.size), ReplyArea(shared, 2, pixel.size - 1)
         message = ("batch", pack(pixel), pack(sample), 1, *track)
         (reply,) = _traced(prepared, ReplyArea.mapped(fits.description), [message])
-        # Alpha crosses (8 bytes a path: some camera rays leave the open box), radiance not.
-        assert len(pickle.dumps(reply)) < want.nbytes / 2 and reply[-1] == 1
-        got = fits.collect(reply)[0]
-        assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+        assert len(pickle.dumps(reply)) < 1000 and reply[-1] == 1
+        assert same(fits.collect(reply), want)
         (sent,) = _traced(prepared, ReplyArea.mapped(small.description), [message])
-        assert unpack(small.collect(sent)[0]).tobytes() == want.tobytes()
-        other = trace_batch(prepared, pixel, sample + 1, *track).radiance
+        assert same(small.collect(sent), want)
+        other = trace_batch(prepared, pixel, sample + 1, *track)
         second = ("batch", pack(pixel), pack(sample + 1), 0, *track)
         replies = _traced(prepared, ReplyArea.mapped(fits.description), [message, second])
         assert [r[-1] for r in replies] == [1, 0]
-        got = [fits.collect(r)[0] for r in replies]
-        assert got[0].tobytes() == want.tobytes() and got[1].tobytes() == other.tobytes()
+        got = [fits.collect(r) for r in replies]
+        assert same(got[0], want) and same(got[1], other)
     finally:
         shared.remove()
 
