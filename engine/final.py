@@ -39,7 +39,7 @@ from .throttle import Throttle
 # Statistics of the last render() (for tools and tests; the status line shows the same).
 last_stats: dict = {}
 
-# The progressive display may take this share of the render time (issue 3: under 5%).
+# The progressive display may take this share of the render time (under 5%, with a margin).
 DISPLAY_BUDGET = 0.03
 # ...but refreshes at most this often, whatever the image size.
 DISPLAY_MIN_INTERVAL = 0.2

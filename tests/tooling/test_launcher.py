@@ -60,6 +60,10 @@ def test_sigint_to_the_launchers_pid_reaches_python_and_the_folder_is_removed(tm
         text=True,
         env=launcher_env(),
         start_new_session=True,
+        # As a terminal starts it: a test run started in the background of a non-interactive
+        # shell inherits SIGINT ignored, which bash cannot undo and Python then keeps (no
+        # KeyboardInterrupt), and this test timed out.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         ready = proc.stdout.readline().split()
