@@ -13,6 +13,8 @@ from typing import Literal
 
 import numpy as np
 
+from .vec import is_run
+
 Moments = Literal["all", "estimate", "none"]
 
 # The status line's noise estimate reads every k-th row with its 3x3 neighbourhoods, k chosen
@@ -373,10 +375,10 @@ def _footprint(pixel: np.ndarray) -> tuple[slice | np.ndarray, np.ndarray | None
     many. Only those entries are accumulated, not the whole film: a batch covers a run of
     consecutive pixels (render.py), and bincount over all 2M pixels of a 1080p film cost ~90 ms
     per batch. Scattered batches fall back to their unique pixels."""
-    first, size = int(pixel[0]), pixel.size
     # A uniform render's batches are runs: one pass tells (min and max would take two more).
-    if int(pixel[-1]) - first == size - 1 and (size == 1 or (np.diff(pixel) == 1).all()):
-        return slice(first, first + size), None, size
+    if is_run(pixel):
+        first = int(pixel[0])
+        return slice(first, first + pixel.size), None, pixel.size
     lo, hi = int(pixel.min()), int(pixel.max()) + 1
     if hi - lo <= 4 * pixel.size:
         return slice(lo, hi), pixel - lo, hi - lo

@@ -206,14 +206,17 @@ def _results(ps: PreparedScene, out: Outputs, pixel, sample, edges) -> list[Batc
     def part(a, lo, hi):
         return None if a is None else a[..., lo:hi]
 
+    def rows(a, lo, hi):  # (3, N) outputs as (N, 3)
+        return None if a is None else a[:, lo:hi].T
+
     results = []
     for k, (lo, hi) in enumerate(pairwise(edges)):
         results.append(BatchResult(
-            pixel[lo:hi], sample[lo:hi], radiance[:, lo:hi].T, out.alpha[lo:hi],
-            part(out.depth, lo, hi), None if out.normal is None else out.normal[:, lo:hi].T,
-            part(out.cost, lo, hi), out.rays[k], int(hi - lo - np.count_nonzero(finite[lo:hi])),
-            part(out.holdout, lo, hi), f.albedo[:, lo:hi].T if f else None,
-            f.normal[:, lo:hi].T if f else None,
+            pixel[lo:hi], sample[lo:hi], rows(radiance, lo, hi), out.alpha[lo:hi],
+            part(out.depth, lo, hi), rows(out.normal, lo, hi), part(out.cost, lo, hi),
+            out.rays[k], int(hi - lo - np.count_nonzero(finite[lo:hi])),
+            part(out.holdout, lo, hi), rows(f.albedo if f else None, lo, hi),
+            rows(f.normal if f else None, lo, hi),
         ))  # fmt: skip
     return results
 

@@ -326,15 +326,8 @@ class TriangleEmitters:
             sph = spherical_triangle(select(p, lanes), v0, v0 + v1, v0 + v2)
             return sph, sph[3]
 
-        return solid_angle_lanes(
-            may_use_solid_angle(self.solid_angle, solid_angle_ok),
-            p,
-            p0,
-            ng,
-            edge2,
-            solid_angle_ok,
-            subtended,
-        )
+        may = may_use_solid_angle(self.solid_angle, solid_angle_ok)
+        return solid_angle_lanes(may, p, p0, ng, edge2, solid_angle_ok, subtended)
 
     def pdf(self, idx: np.ndarray, p_from: np.ndarray, dist: np.ndarray, cos_l: np.ndarray,
             solid_angle_ok: np.ndarray | None = None):  # fmt: skip

@@ -93,6 +93,15 @@ def columns(table: np.ndarray, index: np.ndarray) -> np.ndarray:
     return gather(table, index)
 
 
+def is_run(a: np.ndarray) -> bool:
+    """Is the (N,) integer array a[0], a[0] + 1, ...? The first two and the last element
+    rule most arrays out before the one pass that decides."""
+    first, n = a[0], a.shape[0]
+    if n == 1:
+        return True
+    return bool(a[1] - first == 1 and a[-1] - first == n - 1) and bool((np.diff(a) == 1).all())
+
+
 ALL = slice(None)  # every lane: `select` and `scatter` then neither copy nor index
 
 

@@ -39,6 +39,7 @@ from . import scene as scene_module
 from .integrator import BatchResult, trace_batch, trace_batches
 from .prepare import PreparedScene
 from .settings import RenderSettings
+from .vec import is_run
 
 KERNEL_DIR = Path(__file__).resolve().parent
 _PRIVATE_NAME = "_ember_worker_kernel"
@@ -409,8 +410,8 @@ def _prepared(wire, settings: dict) -> PreparedScene:
 
 def _traced(prepared: PreparedScene, reply: np.ndarray | None, messages: list) -> list:
     """The answers to batch messages traced together (trace_batches): per batch, its result
-    as plain fields, its radiance written to slot `slot` of the reply area (or sent along if it
-    does not fit), then the slot; or the one error to re-raise in the parent."""
+    as plain fields, its radiance and alpha written to slot `slot` of the reply area (or sent
+    along if they do not fit), then the slot; or the one error to re-raise in the parent."""
     track = messages[0][4:]
     try:
         batches = [(unpack(pixel), unpack(sample)) for _, pixel, sample, *_ in messages]
@@ -449,11 +450,10 @@ def pack(value):
         return value
     flat = value.reshape(-1)
     first = flat[0]
-    # Each whole-array test only where its first two elements pass it (one pass, not two).
-    if value.dtype == np.int64 and value.ndim == 1 and flat[1] - first == 1:
-        if flat[-1] - first == flat.size - 1 and (np.diff(flat) == 1).all():
-            return (_PACKED, "run", int(first), value.shape, "int64", None)
+    if value.dtype == np.int64 and value.ndim == 1 and is_run(flat):
+        return (_PACKED, "run", int(first), value.shape, "int64", None)
     bits = flat.view(f"u{value.dtype.itemsize}")  # bit for bit: -0.0 is not 0.0
+    # The whole-array test only where the first two pass it (most arrays fail at once).
     if bits[1] == bits[0] and (bits == bits[0]).all():  # kept as an array of one: NaNs too
         return (_PACKED, "same", 0, value.shape, value.dtype.str, flat[:1].copy())
     if value.dtype == np.int64 and 0 <= flat.min() and flat.max() <= _INT32_MAX:
