@@ -37,8 +37,12 @@ def generate_rays(
         dx, dy = u_pixel[0].astype(np.float64), u_pixel[1].astype(np.float64)
     else:
         dx, dy = 0.5 + pixel_filter.offsets(u_pixel[0]), 0.5 + pixel_filter.offsets(u_pixel[1])
-    x = cx + (pixel % cols) + dx
-    y = cy + (pixel // cols) + dy
+    # The pixel's row and column in float64, exactly: the quotient (p + 0.5) / cols is at
+    # least 0.5 / cols from an integer, far beyond the division's rounding for any film size
+    # (x and y took 1.6 ms for 131k pixels by int64 % and //, 1.3 so).
+    row = np.floor((pixel + 0.5) / cols)
+    x = cx + (pixel - row * cols) + dx
+    y = cy + row + dy
     x0, x1, y0, y1 = cam.screen_window
     sx = x0 + (x / cam.width) * (x1 - x0)
     sy = y1 - (y / cam.height) * (y1 - y0)

@@ -198,7 +198,8 @@ def _results(ps: PreparedScene, out: Outputs, pixel, sample, edges) -> list[Batc
     radiance = out.radiance * ps.radiance_scale
     # Non-finite samples, and samples whose square could overflow the film's float64 sum of
     # squares, are dropped and counted (film.stats["rejected_samples"]).
-    finite = (np.abs(radiance) <= MAX_SAMPLE).all(axis=0)
+    size = np.abs(radiance)
+    finite = (size[0] <= MAX_SAMPLE) & (size[1] <= MAX_SAMPLE) & (size[2] <= MAX_SAMPLE)
     if not finite.all():
         radiance[:, ~finite] = 0.0
     f = out.features
@@ -243,7 +244,8 @@ def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
     prim, t, b1, b2 = ps.accel.intersect(paths.o, paths.d, paths.tmax)
     hit = prim >= 0
     travelled = surface.travelled(paths) if ps.has_transparency else None
-    add_light_hits(ps, paths, choose(hit, t, paths.tmax), out, travelled)
+    if ps.light_accel is not None or ps.areal_points.size:
+        add_light_hits(ps, paths, choose(hit, t, paths.tmax), out, travelled)
     missed = np.flatnonzero(~hit)
     add_escaped(ps, paths, missed, out)
     # Which vertices go on is decided from the path data and the hit's material alone, so the
@@ -261,7 +263,8 @@ def bounce(ps: PreparedScene, paths: PathState, out: Outputs) -> PathState:
         found.append(surface_interaction(ps, paths, ending, prim, t, b1, b2, shading=full))
     for s in found:
         record_first_hit(ps, s, out)
-        add_surface_emission(ps, paths, s, out, travelled)
+        if s is not si or ps.emitters_go_on:  # else no emitter is among the paths that go on
+            add_surface_emission(ps, paths, s, out, travelled)
         surface.add_holdouts(ps, s, out)
     fate.divide_survivors(si)
     shading = surface.shading_of(ps, si)
@@ -280,9 +283,9 @@ def _ending(ps: PreparedScene, paths: PathState, out: Outputs, lanes, prim):
         return lanes if lanes.size else None
     read = np.zeros(lanes.size, bool)
     if ps.has_mesh_emitters:
-        read |= gather(ps.entry_of_prim, prim[lanes]) >= 0
+        read |= gather(ps.entry_of_prim, gather(prim, lanes)) >= 0
     if out.depth is not None or out.normal is not None:
-        read |= paths.depth[lanes] == 0
+        read |= gather(paths.depth, lanes) == 0
     kept = lanes[read]
     return kept if kept.size else None
 
@@ -350,7 +353,7 @@ def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Out
     camera ray that meets nothing)."""
     if lanes.size == 0:
         return
-    camera = surface.is_camera_path(paths.counts[lanes])
+    camera = surface.is_camera_path(gather(paths.counts, lanes))
     if camera.any():
         through = lanes[camera]
         out.alpha[paths.item[through]] -= gather(paths.beta, through).mean(axis=0)
@@ -359,7 +362,7 @@ def add_escaped(ps: PreparedScene, paths: PathState, lanes: np.ndarray, out: Out
         return
     d = gather(paths.d, lanes)
     le = np.zeros((3, lanes.size))
-    prev_pdf, prev_delta = paths.prev_pdf[lanes], paths.prev_delta[lanes]
+    prev_pdf, prev_delta = gather(paths.prev_pdf, lanes), gather(paths.prev_delta, lanes)
     if ps.world.present:
         pdf = np.full(lanes.size, F32(ps.world.pdf()))
         le += ps.world.radiance * emission_weight(ps, prev_pdf, prev_delta, pdf)
@@ -412,7 +415,7 @@ def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1,
         p = g[0:3] + b1 * g[3:6] + b2 * g[6:9]
         ns = ng if ps.normals is None else _shading_normal(ps, prim, b1, b2, ng)
         tangent = None if ps.tangents is None else _interpolate(ps.tangents, prim, b1, b2)
-        kind, albedo, offset = gather(ps.kind, mat), gather(ps.albedo, mat), g[12]
+        kind, albedo, offset = _kinds(ps, mat), gather(ps.albedo, mat), g[12]
     else:
         p = ns = tangent = kind = albedo = offset = None
     return SurfaceInteraction(
@@ -420,6 +423,14 @@ def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1,
         select(paths.beta, lanes), p, ng, ns, wo, offset, prim, t, mat, kind, albedo, front,
         tangent, *((b1, b2) if ps.textures is not None else (None, None)),
     )  # fmt: skip
+
+
+def _kinds(ps: PreparedScene, mat: np.ndarray) -> np.ndarray:
+    """(N,) material kinds of the hits: a broadcast of the one kind of a scene that has one
+    (nothing reads them per lane then: bsdf.by_kind hands out every lane at once)."""
+    if len(ps.kinds_present) == 1:
+        return np.broadcast_to(np.int64(ps.kinds_present[0]), mat.shape)
+    return gather(ps.kind, mat)
 
 
 def _interpolate(table, prim, b1, b2):
@@ -467,7 +478,7 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
     ok = solid_angle_ok(bounce_of(paths, lanes) - 1)  # the vertex the ray left
     pdf = ps.lights.surface_pdf(select(entry, sel), gather(paths.prev_p, lanes), dist, cos_o,
                                   ok)  # fmt: skip
-    w = emission_weight(ps, paths.prev_pdf[lanes], paths.prev_delta[lanes], pdf)
+    w = emission_weight(ps, gather(paths.prev_pdf, lanes), gather(paths.prev_delta, lanes), pdf)
     mat = select(si.mat, sel)
     le = gather(ps.emission, mat)
     if ps.textures is not None and si.b1 is not None:
@@ -475,7 +486,9 @@ def add_surface_emission(ps: PreparedScene, paths: PathState, si, out: Outputs,
         if (program >= 0).any():
             le = le * ps.textures.colours(program, select(si.prim, sel), select(si.b1, sel),
                                           select(si.b2, sel))  # fmt: skip
-    out.add(select(si.item, sel), select(si.beta, sel) * le * w, bounce_of(si, sel))
+    contribution = select(si.beta, sel) * le
+    contribution *= w
+    out.add(select(si.item, sel), contribution, bounce_of(si, sel))
 
 
 @dataclass
@@ -510,8 +523,8 @@ def vertex_fate(ps: PreparedScene, paths: PathState, lanes: np.ndarray, prim) ->
     from vertex rr_min_depth on, before the vertex is shaded as in Cycles (path_state.h):
     survive with q = min(1, max(beta)) (PBRT's rule) or min(1, sqrt(max(beta))) (Cycles')."""
     st = ps.settings
-    mat = gather(ps.material, prim[lanes])
-    counts = paths.counts[lanes]
+    mat = gather(ps.material, gather(prim, lanes))
+    counts = gather(paths.counts, lanes)
     within = ps.within_limits(counts)
     # Not at a black surface (an emitter of albedo 0, say): its NEE and BSDF sample would be 0.
     go_on = within & gather(ps.reflects, mat)
@@ -522,14 +535,14 @@ def vertex_fate(ps: PreparedScene, paths: PathState, lanes: np.ndarray, prim) ->
         go_on |= pass_only
     judged = survive = q = None
     if st.russian_roulette:
-        depth = paths.depth[lanes]
+        depth = gather(paths.depth, lanes)
         judged = np.flatnonzero(go_on & (depth >= st.rr_min_depth))
         if judged.size:
-            path = lanes[judged]
+            path = gather(lanes, judged)
             beta = max3(gather(paths.beta, path))
             q = np.minimum(np.sqrt(beta) if st.rr_rule == "cycles" else beta, 1.0)
-            set_id = samples.bounce_set(depth[judged], samples.ROULETTE)
-            u = ps.sampler.draw(paths.seed[path], paths.rev[path], set_id, 1)[0]
+            set_id = samples.bounce_set(gather(depth, judged), samples.ROULETTE)
+            u = ps.sampler.draw(gather(paths.seed, path), gather(paths.rev, path), set_id, 1)[0]
             survive = u < q
             go_on[judged] = survive
     every = bool(go_on.all())
@@ -557,7 +570,8 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
     set_id = samples.bounce_set(si.depth, samples.LIGHT)
     bits = ps.sampler.draw_bits(si.seed, si.rev, set_id, 2 if lights.single_entry else 3)
     pick = None if lights.single_entry else lights.pick_uniform(bits[samples.LIGHT_PICK])
-    ok = solid_angle_ok(bounce_of(si, ALL))
+    scatters = bounce_of(si, ALL)
+    ok = solid_angle_ok(scatters)
     ls = lights.sample(si.p, unit_f32(bits[samples.LIGHT_POINT]), pick, ok)
     f, pdf_bsdf = _eval_bsdfs(ps, si, shading, ls.wi)
     if pass_only is not None:
@@ -571,10 +585,14 @@ def next_event(ps: PreparedScene, si: SurfaceInteraction, out: Outputs, shading=
         unblocked = usable & (max3(through) > 0)
     else:
         unblocked = usable & shadow_rays_clear(ps, si, ls, usable)
-    w = choose(unblocked, 1 / ls.pdf, 0).astype(F32)
+    w = choose(unblocked, 1 / ls.pdf, 0).astype(F32, copy=False)
     if ps.settings.strategy == "mis":
-        w *= np.where(ls.is_delta, F32(1), mis_weight(ls.pdf, pdf_bsdf, ps.mis_power))
-    out.add(si.item, si.beta * f * ls.le * w, bounce_of(si, ALL))
+        mis = mis_weight(ls.pdf, pdf_bsdf, ps.mis_power)
+        w *= np.where(ls.is_delta, F32(1), mis) if ls.is_delta.any() else mis
+    contribution = si.beta * f  # the products in place: (3, N) float64 written once
+    contribution *= ls.le
+    contribution *= w
+    out.add(si.item, contribution, scatters)
 
 
 def _one_bsdf(kinds: list):
@@ -611,10 +629,14 @@ def shadow_rays(ps: PreparedScene, si, ls, usable: np.ndarray):
     # Aim from the spawned origin at the light point itself (pbrt-v4 SpawnRayTo): a ray parallel
     # to wi from the offset origin meets the emitter's plane up to offset / cos_l early, so a
     # mesh emitter (an occluder) blocked its own samples.
-    finite = ls.dist < DISTANT
-    to_light = np.where(finite, si.p + ls.wi * ls.dist - origin, ls.wi)
+    to_light = si.p + ls.wi * ls.dist - origin
+    if ps.lights.at_infinity:  # suns, the world: rays along wi, as long as DISTANT
+        finite = ls.dist < DISTANT
+        to_light = np.where(finite, to_light, ls.wi)
     direction, length = normalize(to_light)
-    tmax = np.where(finite, length * (1 - SHADOW_SHORTEN) - ls.target_offset, DISTANT)
+    tmax = length * (1 - SHADOW_SHORTEN) - ls.target_offset
+    if ps.lights.at_infinity:
+        tmax = np.where(finite, tmax, DISTANT)
     tmax = choose(usable, np.maximum(tmax, 0), -1)
     return origin, direction, tmax
 

@@ -74,7 +74,11 @@ def channel_sum(rgb: np.ndarray) -> np.ndarray:
 
 @dataclass
 class LightSample:
-    """NEE samples of N shading points: contribution = f cos le / pdf (times the MIS weight)."""
+    """NEE samples of N shading points: contribution = f cos le / pdf (times the MIS weight).
+
+    Read-only once sampled: a light kind that fills every lane hands its arrays over as they
+    are, broadcast views of one light's values included (no copy of a (3, N) radiance that is
+    one colour)."""
 
     wi: np.ndarray  # (3, N) unit direction to the light
     dist: np.ndarray  # (N,) distance to the sampled point (DISTANT for lights at infinity)
@@ -83,39 +87,48 @@ class LightSample:
     is_delta: np.ndarray  # (N,) bool
     valid: np.ndarray  # (N,) bool; invalid samples contribute nothing
     target_offset: np.ndarray  # (N,) how far short of the target the shadow ray must stop
+    n: int = 0  # lanes
+
+    # (rows, dtype, fill) of each field; a field is allocated, filled, only when some kind
+    # fills part of the lanes (scenes with several kinds of light).
+    LAYOUT = {
+        "wi": (3, F32, 0), "dist": (None, F32, DISTANT), "le": (3, np.float64, 0),
+        "pdf": (None, F32, 1), "valid": (None, bool, False), "is_delta": (None, bool, False),
+        "target_offset": (None, F32, 0),
+    }  # fmt: skip
 
     @staticmethod
     def empty(n: int) -> LightSample:
-        z = np.zeros
-        return LightSample(
-            z((3, n), F32),
-            np.full(n, DISTANT, F32),
-            z((3, n)),
-            np.ones(n, F32),
-            z(n, bool),
-            z(n, bool),
-            z(n, F32),
-        )
+        return LightSample(*(None,) * len(LightSample.LAYOUT), n)
+
+    def _shape(self, name: str) -> tuple[int, ...]:
+        rows = self.LAYOUT[name][0]
+        return (self.n,) if rows is None else (rows, self.n)
 
     def put(self, sel, wi, dist, le, pdf, valid, is_delta=False, target_offset=0.0) -> None:
         """Write the samples of lanes `sel` (a slice or an index array). For every lane (ALL),
-        arrays of the field's own shape and type are kept as they are, not copied."""
-        values = zip(("wi", "dist", "le", "pdf", "valid", "is_delta", "target_offset"),
-                     (wi, dist, le, pdf, valid, is_delta, target_offset), strict=True)  # fmt: skip
+        arrays of the field's shape and type are kept as they are, others converted (a
+        scalar is broadcast, not copied)."""
+        values = zip(self.LAYOUT, (wi, dist, le, pdf, valid, is_delta, target_offset),
+                     strict=True)  # fmt: skip
         for name, value in values:
+            _, dtype, fill = self.LAYOUT[name]
+            if sel is ALL:
+                setattr(self, name, _as_field(value, self._shape(name), dtype))
+                continue
             field = getattr(self, name)
-            if sel is ALL and _same_layout(value, field):
-                setattr(self, name, value)
-            else:
-                field[..., sel] = value
+            if field is None:
+                field = np.full(self._shape(name), fill, dtype)
+                setattr(self, name, field)
+            field[..., sel] = value
 
 
-def _same_layout(value, field: np.ndarray) -> bool:
-    """Can `value` stand for `field`: a writeable array of its shape and type (not a broadcast
-    view, which later in-place arithmetic could not write)?"""
-    if not isinstance(value, np.ndarray) or not value.flags.writeable:
-        return False
-    return value.shape == field.shape and value.dtype == field.dtype
+def _as_field(value, shape: tuple[int, ...], dtype) -> np.ndarray:
+    """`value` as a read-only (or kept) array of this shape and type, copying only to convert
+    its type."""
+    if isinstance(value, np.ndarray) and value.shape == shape and value.dtype == dtype:
+        return value
+    return np.broadcast_to(np.asarray(value).astype(dtype, copy=False), shape)
 
 
 def may_use_solid_angle(enabled: bool, solid_angle_ok: np.ndarray | None) -> bool:
@@ -630,6 +643,8 @@ class LightSampler:
         present = np.unique(self.kind[self.pmf > 0]) if not self.empty else []
         self.kinds_present = [int(k) for k in present]
         self.single_entry = not self.empty and int((self.pmf > 0).sum()) == 1
+        # Can a sample lie at infinity (dist DISTANT)? Shadow rays need a case for it then.
+        self.at_infinity = bool({KIND_SUN, KIND_WORLD, KIND_ENVIRONMENT} & set(self.kinds_present))
 
     def pick_uniform(self, bits: np.ndarray) -> np.ndarray:
         """The uniform that picks a light, from the sampler's bits: 24 bits (float32) leave the

@@ -21,4 +21,4 @@ def mis_weight(pdf_a: np.ndarray, pdf_b: np.ndarray, beta: float) -> np.ndarray:
         w = 1 / (1 + power)
     # inf/inf: both techniques are equally certain; a <= 0: technique a cannot produce the sample.
     w = np.where(np.isnan(ratio), 0.5, w)
-    return np.where(a > 0, w, 0).astype(w.dtype)
+    return np.where(a > 0, w, 0).astype(w.dtype, copy=False)

@@ -223,6 +223,10 @@ class PreparedScene:
         self.entry_of_prim[mesh_emitters] = entry_of_emitter[: mesh_emitters.size]
         self.entry_of_light_prim = entry_of_emitter[mesh_emitters.size :]
         self.has_mesh_emitters = bool(mesh_emitters.size)
+        # Can a path go on from an emitter's surface (one that reflects or passes light)? If
+        # not, emission is only looked for among the paths that end at a vertex.
+        goes_on = self.reflects | self.transparent_material
+        self.emitters_go_on = bool(goes_on[self.material[mesh_emitters]].any())
         self.world = self.lights.world
         self.soft_suns = np.flatnonzero(self.lights.suns.soft)
         self.areal_points = self.lights.points.areal

@@ -89,8 +89,19 @@ def columns(table: np.ndarray, index: np.ndarray) -> np.ndarray:
     """gather for tables that are read, not written: a one-column table (a scene with one light)
     is broadcast to the lanes as a read-only view instead of copied row by row."""
     if table.shape[-1] == 1:
-        return np.broadcast_to(table[..., :1], table.shape[:-1] + index.shape)
+        return spread(table, index.shape[0])
     return gather(table, index)
+
+
+def spread(column: np.ndarray, n: int) -> np.ndarray:
+    """A (..., 1) array as a read-only (..., n) view of its one column, as np.broadcast_to
+    gives it, in a third of the time (a few microseconds: it runs several times a bounce)."""
+    if not column.flags.c_contiguous:
+        return np.broadcast_to(column, column.shape[:-1] + (n,))
+    view = np.ndarray(column.shape[:-1] + (n,), column.dtype, column, 0,
+                      column.strides[:-1] + (0,))  # fmt: skip
+    view.flags.writeable = False
+    return view
 
 
 def is_run(a: np.ndarray) -> bool:
@@ -106,8 +117,13 @@ ALL = slice(None)  # every lane: `select` and `scatter` then neither copy nor in
 
 
 def select(a: np.ndarray, lanes) -> np.ndarray:
-    """The lanes `lanes` (an index array, or ALL) of a (k, N) or (N,) array."""
-    return a if lanes is ALL else gather(a, lanes)
+    """The lanes `lanes` (an index array, or ALL) of a (k, N) or (N,) array. Lanes of a
+    broadcast column (columns() of a one-light table) are a broadcast view too, not a copy."""
+    if lanes is ALL:
+        return a
+    if a.strides[-1] == 0 and a.shape[-1]:
+        return spread(a[..., :1], lanes.shape[0])
+    return gather(a, lanes)
 
 
 def scatter(dst: np.ndarray, lanes, src) -> None:
