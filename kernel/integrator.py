@@ -655,12 +655,14 @@ def sample_bsdf(ps: PreparedScene, paths: PathState, si: SurfaceInteraction, sha
         wi_pass, w_pass = surface.pass_through(si, shading, lanes)
         scatter(wi, lanes, wi_pass)
         scatter(weight, lanes, w_pass)
+        label = np.full(si.size, label, np.int8) if np.ndim(label) == 0 else label
         pdf[lanes], delta[lanes], label[lanes] = 0, True, surface.LABEL_TRANSPARENT
     beta = si.beta * weight
     alive = max3(beta) > 0
     if not alive.all():  # a sample under the geometric surface, or a black BSDF
         keep = np.flatnonzero(alive)
-        si, pdf, delta, label = si.take(keep), pdf[keep], delta[keep], label[keep]
+        si, pdf, delta = si.take(keep), pdf[keep], delta[keep]
+        label = label if np.ndim(label) == 0 else label[keep]
         wi, beta = gather(wi, keep), gather(beta, keep)
     wi, _ = normalize(wi)
     origin = spawn(si.p, si.ng, si.offset, wi)
@@ -676,13 +678,16 @@ def sample_bsdf(ps: PreparedScene, paths: PathState, si: SurfaceInteraction, sha
 
 def _sample_bsdfs(ps: PreparedScene, si, shading, u: np.ndarray):
     """(wi, weight, pdf, delta, label) of every lane's BSDF sample, as arrays of their own
-    (the caller writes into them)."""
+    (the caller writes into them); label is one number when one BSDF without lobes sampled
+    every lane."""
     n = si.size
     kinds = list(bsdf_layer.by_kind(ps.kinds_present, si, shading))
     only = _one_bsdf(kinds)
     if only is not None:
         s = only.sample(si, ALL, u)
-        return s.wi, s.weight, s.pdf, np.full(n, s.is_delta, bool), np.full(n, s.label, np.int8)
+        # One label for every lane stays one number: the counters add it to all lanes at once.
+        label = s.label if np.ndim(s.label) == 0 else np.array(s.label, np.int8)
+        return s.wi, s.weight, s.pdf, np.full(n, s.is_delta, bool), label
     wi = np.empty((3, n), F32)
     weight = np.empty((3, n))
     pdf = np.empty(n, F32)

@@ -208,7 +208,7 @@ class Sampler:
         caller to convert (unit_f32, or unit_f64 where 24 bits are too few: picking one of a
         million lights)."""
         # As Cycles: the set's hash xor the pixel's seed (sobol_burley_sample_*D).
-        seed = pixel_seed.astype(np.uint32) ^ _set_hash(set_id)
+        seed = pixel_seed.astype(np.uint32, copy=False) ^ _set_hash(set_id)
         rev_sample = rev_sample.astype(np.uint32, copy=False)
         out = np.empty((dims, rev_sample.shape[0]), np.uint32)
         if self.pattern == "independent":
