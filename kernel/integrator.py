@@ -32,7 +32,19 @@ from .mis import mis_weight
 from .prepare import PreparedScene
 from .sampler import unit_f32
 from .state import BOUNCE, THROUGH, PathState, SurfaceInteraction, count_of
-from .vec import ALL, F32, choose, dot, gather, max3, normalize, scatter, scatter_add, select
+from .vec import (
+    ALL,
+    F32,
+    choose,
+    dot,
+    gather,
+    max3,
+    normalize,
+    scatter,
+    scatter_add,
+    select,
+    spread,
+)
 
 # Largest sample value kept: squares up to 1e200 summed over 1e100 samples stay finite (film.py).
 # Radiance is at most 1e30 (scene.MAX_RADIANCE); NaN fails the comparison and is dropped too.
@@ -429,7 +441,7 @@ def _kinds(ps: PreparedScene, mat: np.ndarray) -> np.ndarray:
     """(N,) material kinds of the hits: a broadcast of the one kind of a scene that has one
     (nothing reads them per lane then: bsdf.by_kind hands out every lane at once)."""
     if len(ps.kinds_present) == 1:
-        return np.broadcast_to(np.int64(ps.kinds_present[0]), mat.shape)
+        return spread(np.full(1, ps.kinds_present[0], np.int64), mat.shape[0])
     return gather(ps.kind, mat)
 
 

@@ -35,7 +35,7 @@ from .sampling import (
     square_to_uniform_cone,
     square_to_uniform_sphere,
 )
-from .vec import ALL, F32, choose, columns, dot, frame, gather, normalize, scatter, select
+from .vec import ALL, F32, choose, columns, dot, frame, gather, normalize, scatter, select, spread
 
 KIND_TRIANGLE, KIND_POINT, KIND_SUN, KIND_WORLD, KIND_ENVIRONMENT, KIND_RECTANGLE = range(6)
 # Solid-angle sampling of triangles where they subtend between these (sr): below, area sampling
@@ -128,6 +128,8 @@ def _as_field(value, shape: tuple[int, ...], dtype) -> np.ndarray:
     its type."""
     if isinstance(value, np.ndarray) and value.shape == shape and value.dtype == dtype:
         return value
+    if np.ndim(value) == 0:  # one value for every lane (a light kind's is_delta, say)
+        return spread(np.full(shape[:-1] + (1,), value, dtype), shape[-1])
     return np.broadcast_to(np.asarray(value).astype(dtype, copy=False), shape)
 
 
@@ -166,14 +168,17 @@ def solid_angle_lanes(may: bool, p, p0, ng, extent2, solid_angle_ok, subtended,
 
 def surface_sample_pdf(wi, dist, omega, spherical, ng, two_sided, area, pmf, offset):
     """(pdf, valid, shadow-ray target offset) of samples on planar emitters: pmf / omega in
-    the `spherical` lanes (None: all), the area pdf pmf d^2 / (cos_l A) elsewhere. A light
-    seen edge-on has pdf -> inf and contribution -> 0: rejected, not divided by 0."""
+    the `spherical` lanes (None: all; False: none, omega unused), the area pdf
+    pmf d^2 / (cos_l A) elsewhere. A light seen edge-on has pdf -> inf and contribution -> 0:
+    rejected, not divided by 0."""
     cos_l = -dot(wi, ng)
     facing = np.where(two_sided > 0, np.abs(cos_l), cos_l)
     ok = (dist > 0) & (facing > 0)
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
         if spherical is None:
             pdf = pmf / omega
+        elif spherical is False:
+            pdf = pmf * dist * dist / (facing * area)
         else:
             pdf = choose(spherical, pmf / omega, pmf * dist * dist / (facing * area))
     ok &= np.isfinite(pdf) & (pdf > 0) & np.isfinite(dist)

@@ -159,12 +159,15 @@ class RectangleEmitters:
         x, y, z = g[self.X], g[self.Y], g[self.Z]
         point = g[self.CORNER] + (u[0] * g[self.LEN_X]) * x + (u[1] * g[self.LEN_Y]) * y
         wi, dist = normalize(point - p)
-        omega = np.ones(p.shape[1], F32)
-        if sph is not None:
+        omega = None
+        if sph is None:
+            spherical = False  # every lane by area
+        else:
             lanes, r = sph
             xu, yv = square_to_spherical_rectangle(select(u, lanes), r)
             w = xu * select(x, lanes) + yv * select(y, lanes) + r.z0 * select(z, lanes)
             w, t = normalize(w)
+            omega = np.ones(p.shape[1], F32)
             put_solid_angle_samples(wi, dist, omega, lanes, spherical[lanes], w, t, r.omega)
         pdf, ok, offset = surface_sample_pdf(
             wi, dist, omega, spherical, z, g[self.TWO_SIDED], g[self.AREA],
