@@ -39,7 +39,7 @@ def generate_rays(
         dx, dy = 0.5 + pixel_filter.offsets(u_pixel[0]), 0.5 + pixel_filter.offsets(u_pixel[1])
     # The pixel's row and column in float64, exactly: the quotient (p + 0.5) / cols is at
     # least 0.5 / cols from an integer, far beyond the division's rounding for any film size
-    # (x and y took 1.6 ms for 131k pixels by int64 % and //, 1.3 so).
+    # (1.3 ms for x and y of 131k pixels, against 1.6 by int64 % and //).
     row = np.floor((pixel + 0.5) / cols)
     x = cx + (pixel - row * cols) + dx
     y = cy + row + dy
