@@ -168,16 +168,16 @@ def solid_angle_lanes(may: bool, p, p0, ng, extent2, solid_angle_ok, subtended,
 
 def surface_sample_pdf(wi, dist, omega, spherical, ng, two_sided, area, pmf, offset):
     """(pdf, valid, shadow-ray target offset) of samples on planar emitters: pmf / omega in
-    the `spherical` lanes (None: all; False: none, omega unused), the area pdf
-    pmf d^2 / (cos_l A) elsewhere. A light seen edge-on has pdf -> inf and contribution -> 0:
-    rejected, not divided by 0."""
+    the `spherical` lanes (None: all), the area pdf pmf d^2 / (cos_l A) elsewhere (every lane
+    when omega is None: none sampled by solid angle). A light seen edge-on has pdf -> inf and
+    contribution -> 0: rejected, not divided by 0."""
     cos_l = -dot(wi, ng)
     facing = np.where(two_sided > 0, np.abs(cos_l), cos_l)
     ok = (dist > 0) & (facing > 0)
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
         if spherical is None:
             pdf = pmf / omega
-        elif spherical is False:
+        elif omega is None:
             pdf = pmf * dist * dist / (facing * area)
         else:
             pdf = choose(spherical, pmf / omega, pmf * dist * dist / (facing * area))
@@ -318,12 +318,13 @@ class TriangleEmitters:
 
     def _mixed_samples(self, p, g, u, spherical, sph):
         """(wi, dist, omega): points uniform in area, replaced by solid-angle directions in the
-        `spherical` lanes (omega 1 elsewhere)."""
+        `spherical` lanes (omega 1 elsewhere; None when no lane samples by solid angle)."""
         p0, ng = g[self.P0], g[self.NG]
         b = square_to_triangle(u)
         wi, dist = normalize(p0 + b[0] * g[self.E1] + b[1] * g[self.E2] - p)
-        omega = np.ones(p.shape[1], F32)
+        omega = None
         if sph is not None:
+            omega = np.ones(p.shape[1], F32)
             lanes = sph[0]
             w, t, om = self._spherical_samples(
                 select(p, lanes), select(p0, lanes), select(ng, lanes), select(u, lanes), sph[1]

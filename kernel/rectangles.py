@@ -159,10 +159,8 @@ class RectangleEmitters:
         x, y, z = g[self.X], g[self.Y], g[self.Z]
         point = g[self.CORNER] + (u[0] * g[self.LEN_X]) * x + (u[1] * g[self.LEN_Y]) * y
         wi, dist = normalize(point - p)
-        omega = None
-        if sph is None:
-            spherical = False  # every lane by area
-        else:
+        omega = None  # every lane by area, unless some sample by solid angle
+        if sph is not None:
             lanes, r = sph
             xu, yv = square_to_spherical_rectangle(select(u, lanes), r)
             w = xu * select(x, lanes) + yv * select(y, lanes) + r.z0 * select(z, lanes)
