@@ -195,7 +195,10 @@ class Renderer:
                 # this submit waits for it: the next round's decisions must see its samples.
                 if not feed.waiting:
                     feed.submit()  # keep the workers busy while this batch is splatted
-                self._splat(res)
+                try:
+                    self._splat(res)
+                finally:
+                    pool.release(feed.inflight[0])  # its arrays may be the worker's reply slot
                 self._update_stats(res, time.perf_counter() - t0)
                 feed.inflight.popleft()
                 feed.refill(pool.in_flight)  # e.g. once a barrier has cleared

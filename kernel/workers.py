@@ -82,6 +82,9 @@ class ThreadBatches:
     def submit(self, pixel, sample) -> Future:
         return self.pool.submit(trace_batch, self.prepared, pixel, sample, *self.track)
 
+    def release(self, future: Future) -> None:
+        """Nothing to give back: a thread's result is its own arrays."""
+
     def shutdown(self, wait: bool) -> None:
         # Never wait for batches still tracing unless asked: a cancel returns within one poll;
         # they finish in the background holding their own references to the prepared scene.
@@ -207,9 +210,13 @@ class ProcessBatches:
     the next batch already waiting in its connection, a worker goes straight on from one batch
     to the next instead of idling while the parent receives, splats and sends (5-12% of a
     worker's time on the Cornell box with one batch each). A batch's radiance and alpha come
-    back through the worker's reply area, `depth` slots of shared memory (ReplyArea), instead
+    back through the worker's reply area, slots of shared memory (ReplyArea), instead
     of the connection: 1.5 MB of radiance a batch cost the parent 2.3 ms to receive and
-    unpickle, a copy out of the slot 0.2."""
+    unpickle, a copy out of the slot 0.2. A result's radiance and alpha stay views of its slot
+    until the renderer has added them to the film and calls `release` (the copy out took the
+    parent 0.85 ms a batch of 65536 while both workers traced): each worker has a slot more than
+    `depth` for the result being added, and a batch sent when none is free replies through the
+    connection."""
 
     def __init__(
         self,
@@ -225,7 +232,8 @@ class ProcessBatches:
         self.shared = SharedArrays()
         try:
             wire = self.shared.share(scene_to_wire(scene))
-            self.replies = [ReplyArea(self.shared, depth, settings.batch_size) for _ in self.conns]
+            slots = depth + 1  # one more for the result being added to the film (release)
+            self.replies = [ReplyArea(self.shared, slots, settings.batch_size) for _ in self.conns]
             for conn, reply in zip(self.conns, self.replies, strict=True):
                 conn.send(("scene", wire, dataclasses.asdict(settings), reply.description))
         except BaseException:
@@ -237,10 +245,12 @@ class ProcessBatches:
         self.queue: deque = deque()
         self.lock = threading.Lock()
         self.failed = self.closed = False
-        # Per worker, the (future, pixel, sample) it was sent, oldest (the one tracing) first,
-        # and the slots of its reply area no batch in flight writes to.
+        # Per worker, the (future, pixel, sample, slot) it was sent, oldest (the one tracing)
+        # first, and the slots of its reply area that neither a batch in flight nor a result
+        # not yet released uses; the (worker, slot) of each result not yet released.
         self.pending: list[deque] = [deque() for _ in range(workers)]
-        self.free_slots: list[deque] = [deque(range(depth)) for _ in range(workers)]
+        self.free_slots: list[deque] = [deque(range(slots)) for _ in range(workers)]
+        self.held: dict[Future, tuple[int, int]] = {}
         self.readers = [
             threading.Thread(target=self._read, args=(k,), daemon=True) for k in range(workers)
         ]
@@ -263,8 +273,8 @@ class ProcessBatches:
             future, pixel, sample = self.queue.popleft()
             if not future.set_running_or_notify_cancel():
                 continue
-            self.pending[k].append((future, pixel, sample))
-            slot = self.free_slots[k].popleft()
+            slot = self.free_slots[k].popleft() if self.free_slots[k] else None
+            self.pending[k].append((future, pixel, sample, slot))
             self.conns[k].send(("batch", pack(pixel), pack(sample), slot, *self.track))
 
     def _read(self, k: int) -> None:
@@ -278,27 +288,36 @@ class ProcessBatches:
             if isinstance(reply, str):  # RELEASED: the worker dropped the scene
                 return
             if not isinstance(reply, Exception):
-                # Copied out before its slot can go to another batch (_dispatch, below).
-                reply = self.replies[k].collect(reply)
+                reply = self.replies[k].collect(reply)  # views of the slot until released
             with self.lock:
                 pending = self.pending[k]
-                future, pixel, sample = pending.popleft() if pending else (None, None, None)
+                future, pixel, sample, slot = pending.popleft() if pending else (None,) * 4
                 if isinstance(reply, Exception):
                     self.failed = True
                     failed_too = list(pending)
                     pending.clear()
                 else:
-                    self.free_slots[k].append(reply[-1])
-                    self._dispatch()
+                    if future is not None and slot is not None:
+                        self.held[future] = (k, slot)
+                    self._dispatch()  # into another slot: this one is read until released
             if future is not None:
                 if isinstance(reply, Exception):
                     future.set_exception(reply)
                 else:
                     future.set_result(BatchResult(pixel, sample, *map(unpack, reply[:-1])))
             if isinstance(reply, Exception):
-                for later, _, _ in failed_too:  # sent after it: this worker will not answer
+                for later, *_ in failed_too:  # sent after it: this worker will not answer
                     later.set_exception(reply)
                 return
+
+    def release(self, future: Future) -> None:
+        """The result of `future` has been read: its slot may take another batch's reply (its
+        radiance and alpha, views of the slot, change then)."""
+        with self.lock:
+            held = self.held.pop(future, None)
+            if held is not None:
+                self.free_slots[held[0]].append(held[1])
+                self._dispatch()
 
     def shutdown(self, wait: bool) -> None:
         """Stop tracing: let the batches in flight finish (wait) or end them now (killing the
@@ -421,13 +440,14 @@ def _traced(prepared: PreparedScene, reply: np.ndarray | None, messages: list) -
     return [_answer(res, reply, m[3]) for res, m in zip(results, messages, strict=True)]
 
 
-def _answer(res: BatchResult, reply: np.ndarray | None, slot: int) -> tuple:
+def _answer(res: BatchResult, reply: np.ndarray | None, slot: int | None) -> tuple:
     # All but the work items, which the parent keeps: a fifth less to send.
     fields = [getattr(res, f.name) for f in dataclasses.fields(res)[2:]]
     n = res.radiance.shape[0]
-    if reply is not None and n <= reply.shape[1]:
-        reply[slot, :n, :3] = res.radiance
-        reply[slot, :n, 3] = res.alpha
+    if reply is not None and slot is not None and 4 * n <= reply.shape[1]:
+        radiance, alpha = slot_parts(reply[slot], n)
+        radiance[...] = res.radiance
+        alpha[...] = res.alpha
         fields[0] = fields[1] = (_IN_REPLY, n)
     return (*map(pack, fields), slot)
 
@@ -541,16 +561,18 @@ _IN_REPLY = "__ember_in_reply_area__"  # a result field left in the reply area: 
 
 
 class ReplyArea:
-    """A worker's radiance and alpha replies: `slots` (capacity, 4) float64 arrays in one
+    """A worker's radiance and alpha replies: `slots` rows of 4 x capacity float64 in one
     shared file (SharedArrays' folder, removed with it). The parent gives each batch it sends a
     free slot; the worker writes the batch's radiance and alpha there (alpha through the
     connection took 1.4% of a worker's time on the Cornell box, whose front is open) and
-    replies with the slot; the parent copies the rows out before the slot goes to another
-    batch."""
+    replies with the slot; the parent reads them there until it releases the slot. A slot
+    holds an (n, 3) C-ordered radiance, then, from 3 x capacity on, the alpha (slot_parts):
+    numpy's loops over a strided (n, 3) view, 3 elements each, took 4x as long to add to
+    the film or square."""
 
     def __init__(self, shared: SharedArrays, slots: int, capacity: int) -> None:
         try:
-            self.array = shared.new_file((slots, capacity, 4), np.float64)
+            self.array = shared.new_file((slots, 4 * capacity), np.float64)
         except OSError:  # no room (a container's small /dev/shm): results use the connection
             self.array = None
         a = self.array
@@ -564,12 +586,19 @@ class ReplyArea:
         return np.memmap(description["path"], np.float64, "r+", shape=tuple(description["shape"]))
 
     def collect(self, reply: tuple) -> tuple:
-        """A worker's reply with its radiance and alpha copied out of the slot it names."""
+        """A worker's reply with its radiance and alpha as views of the slot it names (plain
+        ndarrays, not memmaps), valid until the slot takes another batch's reply."""
         field = reply[0]
         if not (isinstance(field, tuple) and len(field) == 2 and field[0] == _IN_REPLY):
             return reply
-        rows = self.array[reply[-1], : field[1]]
-        return (np.array(rows[:, :3]), np.array(rows[:, 3]), *reply[2:])  # plain copies
+        radiance, alpha = slot_parts(np.asarray(self.array[reply[-1]]), field[1])
+        return (radiance, alpha, *reply[2:])
+
+
+def slot_parts(row: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (n, 3) radiance and (n,) alpha views of a reply slot's row (ReplyArea)."""
+    capacity = row.shape[0] // 4
+    return row[: 3 * n].reshape(n, 3), row[3 * capacity : 3 * capacity + n]
 
 
 # ---- the scene as plain data ----------------------------------------------------------------

@@ -135,9 +135,9 @@ def test_a_uniform_batch_crosses_in_a_few_bytes() -> None:
 
 def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -> None:
     """The worker writes a batch's radiance and alpha to its slot and replies in a few bytes;
-    the parent copies the slot's rows out, equal bit for bit to what the batch traced, each
-    batch in its own slot when two are traced together. A batch larger than a slot sends them
-    along instead."""
+    the parent reads them there, equal bit for bit to what the batch traced, each batch in its
+    own slot when two are traced together. A batch larger than a slot, or sent without one,
+    sends them along instead."""
     from ember.kernel.workers import ReplyArea, SharedArrays, _traced
 
     settings = RenderSettings(samples=4)
@@ -162,6 +162,9 @@ def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -
         assert same(fits.collect(reply), want)
         (sent,) = _traced(prepared, ReplyArea.mapped(small.description), [message])
         assert same(small.collect(sent), want)
+        no_slot = ("batch", pack(pixel), pack(sample), None, *track)
+        (sent,) = _traced(prepared, ReplyArea.mapped(fits.description), [no_slot])
+        assert sent[-1] is None and same(fits.collect(sent), want)
         other = trace_batch(prepared, pixel, sample + 1, *track)
         second = ("batch", pack(pixel), pack(sample + 1), 0, *track)
         replies = _traced(prepared, ReplyArea.mapped(fits.description), [message, second])
@@ -170,6 +173,34 @@ def test_a_batch_radiance_comes_back_through_the_reply_area_bit_for_bit(scene) -
         assert same(got[0], want) and same(got[1], other)
     finally:
         shared.remove()
+
+
+def test_a_result_keeps_its_values_until_released(scene) -> None:
+    """A result's radiance and alpha are views of its worker's reply slot until the renderer
+    releases it: with none released, later batches take the free slots, then the connection,
+    and every result stays what its batch traced; released slots are used again."""
+    settings = RenderSettings(samples=4, seed=5)
+    prepared = PreparedScene(scene, settings)
+    n = SIZE * SIZE
+    batches = [(np.arange(n), np.full(n, s, np.int64)) for s in range(6)]
+    pool = ProcessBatches(scene, settings, workers=1, depth=2)
+    try:
+        futures = [pool.submit(pixel, sample) for pixel, sample in batches]
+        results = [f.result(timeout=60) for f in futures]
+        # Three slots (depth + 1) for six results held at once: the last three came along.
+        assert len(pool.held) == 3 and not pool.free_slots[0]
+        for (pixel, sample), got in zip(batches, results, strict=True):
+            want = trace_batch(prepared, pixel, sample)
+            np.testing.assert_array_equal(got.radiance, want.radiance)
+            np.testing.assert_array_equal(got.alpha, want.alpha)
+        for future in futures:
+            pool.release(future)
+        assert not pool.held and len(pool.free_slots[0]) == 3
+        again = pool.submit(*batches[1]).result(timeout=60)  # in a released slot
+        assert len(pool.held) == 1
+        np.testing.assert_array_equal(again.radiance, trace_batch(prepared, *batches[1]).radiance)
+    finally:
+        pool.shutdown(wait=True)
 
 
 def test_without_room_for_reply_areas_results_use_the_connection(scene, monkeypatch) -> None:
