@@ -39,6 +39,7 @@ BARRIER = None  # work-stream marker: wait until every batch so far is splatted
 # rests on the current estimate, so a round may not bet far beyond it.
 GROWTH = 4.0
 STOP_POLL_SECONDS = 0.05  # how often a cancel is checked while a batch traces
+TAPER_BATCHES = 4  # per thread: the last batches of a long render, traced as halves
 
 
 # The pilot's odd half feeds adaptive.py's cross-validation, which reads its moments only.
@@ -99,13 +100,30 @@ class Renderer:
         batches = -(-batches // st.threads) * st.threads
         return max(1, -(-total // batches))
 
+    def _batches(self, work: Work) -> Iterator[Batch]:
+        """The batches of `work` (_batch), the last TAPER_BATCHES per thread cut in halves
+        when that is at most a quarter of them: the workers then run dry within about half a
+        batch of each other at the end, not a whole one (two workers, 256x256 Cornell box at
+        64 spp: one sat idle for 53-186 ms of a 2.8 s render, waiting for the other's last
+        two batches). Halves trace as fast per path (pairs of 32768 against 65536)."""
+        size = self._batch(work.total)
+        count, threads = -(-work.total // size), self.settings.threads
+        tapered = TAPER_BATCHES * threads if threads > 1 else 0
+        whole = count - tapered if 4 * tapered <= count else count
+        for k, (pixel, sample) in enumerate(work.batches(size)):
+            if k < whole or pixel.size < 2:
+                yield pixel, sample
+                continue
+            half = (pixel.size + 1) // 2
+            yield pixel[:half], sample[:half]
+            yield pixel[half:], sample[half:]
+
     def _uniform_work(self) -> Iterator[Batch]:
-        work = SampleRange(self.film.count.size, 0, self.settings.samples)
-        return work.batches(self._batch(work.total))
+        return self._batches(SampleRange(self.film.count.size, 0, self.settings.samples))
 
     def _adaptive_work(self) -> Iterator[Batch | None]:
         for work in self.adaptive_rounds():
-            yield from work.batches(self._batch(work.total))
+            yield from self._batches(work)
             yield BARRIER
 
     def adaptive_rounds(
@@ -174,7 +192,7 @@ class Renderer:
             self.prepared.close()
             return
         if work is not None:
-            batches = work.batches(self._batch(work.total))
+            batches = self._batches(work)
         else:
             batches = self._adaptive_work() if self.adaptive else self._uniform_work()
         paths = work.total if work is not None else self.film.count.size * st.samples

@@ -111,3 +111,25 @@ def test_a_task_told_to_stop_raises_instead_of_returning_part_of_its_film(scene)
 
     with pytest.raises(TaskCancelled, match="stopped after"):
         trace_work(prepared, Film(1, 1).layout, SampleRange(SIZE * SIZE, 0, 64), stop_after_a_batch)
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_a_long_render_ends_in_half_batches_covering_every_sample_once(scene, threads) -> None:
+    """With more than one thread the last TAPER_BATCHES per thread are cut in halves (so the
+    workers run dry together); a render of few batches and one thread keep whole ones."""
+    from ember.kernel.render import TAPER_BATCHES
+
+    settings = RenderSettings(samples=256, batch_size=700, threads=threads)
+    renderer = Renderer(scene, settings)
+    work = SampleRange(SIZE * SIZE, 0, 256)  # 147 batches or more
+    whole = list(work.batches(renderer._batch(work.total)))
+    got = list(renderer._batches(work))
+    tapered = TAPER_BATCHES * threads if threads > 1 else 0
+    assert len(got) == len(whole) + tapered
+    kept = len(whole) - tapered
+    assert [p.size for p, _ in got[:kept]] == [p.size for p, _ in whole[:kept]]
+    assert all(p.size <= (whole[0][0].size + 1) // 2 for p, _ in got[kept:])
+    pairs = [pair for p, s in got for pair in zip(p, s, strict=True)]
+    assert sorted(pairs) == sorted(pair for p, s in whole for pair in zip(p, s, strict=True))
+    few = SampleRange(SIZE * SIZE, 0, 4)  # 3 batches: a taper would be most of them
+    assert len(list(renderer._batches(few))) == len(list(few.batches(renderer._batch(few.total))))
