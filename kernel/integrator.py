@@ -207,12 +207,17 @@ def trace_batches(
 
 def _results(ps: PreparedScene, out: Outputs, pixel, sample, edges) -> list[BatchResult]:
     """The BatchResult of each batch [edges[k], edges[k + 1]) of the items."""
-    radiance = out.radiance * ps.radiance_scale
+    radiance = out.radiance  # scaled in place: the outputs are this call's own
+    if ps.radiance_scale != 1:
+        radiance *= ps.radiance_scale
     # Non-finite samples, and samples whose square could overflow the film's float64 sum of
-    # squares, are dropped and counted (film.stats["rejected_samples"]).
-    size = np.abs(radiance)
-    finite = (size[0] <= MAX_SAMPLE) & (size[1] <= MAX_SAMPLE) & (size[2] <= MAX_SAMPLE)
-    if not finite.all():
+    # squares, are dropped and counted (film.stats["rejected_samples"]). Lanes are tested only
+    # when the whole batch's extremes are not in range (NaN fails the comparison too).
+    finite = None
+    in_range = radiance.max(initial=0) <= MAX_SAMPLE and -radiance.min(initial=0) <= MAX_SAMPLE
+    if not in_range:
+        size = np.abs(radiance)
+        finite = (size[0] <= MAX_SAMPLE) & (size[1] <= MAX_SAMPLE) & (size[2] <= MAX_SAMPLE)
         radiance[:, ~finite] = 0.0
     f = out.features
 
@@ -227,7 +232,7 @@ def _results(ps: PreparedScene, out: Outputs, pixel, sample, edges) -> list[Batc
         results.append(BatchResult(
             pixel[lo:hi], sample[lo:hi], rows(radiance, lo, hi), out.alpha[lo:hi],
             part(out.depth, lo, hi), rows(out.normal, lo, hi), part(out.cost, lo, hi),
-            out.rays[k], int(hi - lo - np.count_nonzero(finite[lo:hi])),
+            out.rays[k], 0 if finite is None else int(hi - lo - np.count_nonzero(finite[lo:hi])),
             part(out.holdout, lo, hi), rows(f.albedo if f else None, lo, hi),
             rows(f.normal if f else None, lo, hi),
         ))  # fmt: skip

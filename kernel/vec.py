@@ -106,11 +106,12 @@ def spread(column: np.ndarray, n: int) -> np.ndarray:
 
 def is_run(a: np.ndarray) -> bool:
     """Is the (N,) integer array a[0], a[0] + 1, ...? The first two and the last element
-    rule most arrays out before the one pass that decides."""
+    rule most arrays out before the one pass that decides: n strictly increasing integers
+    from a[0] to a[0] + n - 1 are that run (a comparison, not an int64 array of differences)."""
     first, n = a[0], a.shape[0]
     if n == 1:
         return True
-    return bool(a[1] - first == 1 and a[-1] - first == n - 1) and bool((np.diff(a) == 1).all())
+    return bool(a[1] - first == 1 and a[-1] - first == n - 1) and bool((a[1:] > a[:-1]).all())
 
 
 ALL = slice(None)  # every lane: `select` and `scatter` then neither copy nor index
