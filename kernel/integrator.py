@@ -422,9 +422,11 @@ def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1,
     prim = prim.astype(np.intp)
     g = gather(ps.tri_table if shading else ps.tri_table[9:12], prim)
     ng = g[9:12] if shading else g
-    wo = -select(paths.d, lanes)
+    wo = select(paths.d, lanes)
+    wo = -wo if lanes is ALL else np.negative(wo, out=wo)  # a gathered copy is negated in place
     front = dot(ng, wo) >= 0  # Blender's front face: the right-hand normal's side
-    ng = np.where(front, ng, -ng)  # face the outgoing side: surfaces are two-sided
+    # Face the outgoing side (surfaces are two-sided), in place: ng is the gathered copy's rows.
+    np.negative(ng, out=ng, where=~front)
     mat = gather(ps.material, prim)
     path_data = (select(a, lanes) for a in (paths.item, paths.depth, paths.seed, paths.rev,
                                              paths.counts))  # fmt: skip
@@ -565,7 +567,7 @@ def vertex_fate(ps: PreparedScene, paths: PathState, lanes: np.ndarray, prim) ->
     every = bool(go_on.all())
     survivors = None
     if judged is not None and judged.size and survive.any():
-        pos = judged[survive] if every else (np.cumsum(go_on) - 1)[judged[survive]]
+        pos = judged[survive] if every else np.cumsum(go_on)[judged[survive]] - 1
         survivors = (pos, q[survive])
     if every:
         return VertexFate(None, None, pass_only, survivors)

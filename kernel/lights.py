@@ -665,14 +665,18 @@ class LightSampler:
         solid_angle_ok: the points where triangles may be sampled by solid angle (None: all)."""
         n = p.shape[1]
         out = LightSample.empty(n)
-        if u_pick is None:
-            entry = np.full(n, int(np.argmax(self.pmf)))
+        if u_pick is None:  # one light: its entry, spread over the lanes (no array of n)
+            one = int(np.argmax(self.pmf))
+            entry = spread(np.full(1, one), n)
+            local = spread(self.local[one : one + 1], n)
         else:
             entry = self.table.sample(u_pick)
+            local = None
         if len(self.kinds_present) == 1:
             # One kind of light (the common case): no partition, no gather of the inputs.
             k = self.kinds_present[0]
-            self._sample_kind(k, out, ALL, p, gather(self.local, entry), u, solid_angle_ok)
+            idx = gather(self.local, entry) if local is None else local
+            self._sample_kind(k, out, ALL, p, idx, u, solid_angle_ok)
             return out
         kinds = gather(self.kind, entry)
         for k in self.kinds_present:
