@@ -423,7 +423,8 @@ def surface_interaction(ps: PreparedScene, paths: PathState, lanes, prim, t, b1,
     g = gather(ps.tri_table if shading else ps.tri_table[9:12], prim)
     ng = g[9:12] if shading else g
     wo = select(paths.d, lanes)
-    wo = -wo if lanes is ALL else np.negative(wo, out=wo)  # a gathered copy is negated in place
+    # A gathered copy is negated in place; the paths' own array (every lane hit) is not.
+    wo = np.negative(wo, out=wo) if lanes is not ALL and wo.flags.writeable else -wo
     front = dot(ng, wo) >= 0  # Blender's front face: the right-hand normal's side
     # Face the outgoing side (surfaces are two-sided), in place: ng is the gathered copy's rows.
     np.negative(ng, out=ng, where=~front)
