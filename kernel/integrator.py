@@ -50,9 +50,11 @@ from .vec import (
 # Radiance is at most 1e30 (scene.MAX_RADIANCE); NaN fails the comparison and is dropped too.
 MAX_SAMPLE = 1e100
 # Lanes in flight: 16-32k keep a bounce's arrays in L2 (128k fell out of it: 1.3x slower; 8k
-# paid per-call overhead). Freed lanes are refilled once fewer than REFILL of them are live.
+# paid per-call overhead). Freed lanes are refilled once fewer than REFILL of them are live:
+# at 0.75 against 0.5 a pair of 65536-path batches took 0.97-0.98x the time on the ceiling-light
+# Cornell box (fuller bounces for a few more refills), the same on the others (A/B, 50-60 reps).
 LANES = 1 << 15
-REFILL = 0.5
+REFILL = 0.75
 
 
 @dataclass
