@@ -665,19 +665,20 @@ class LightSampler:
         solid_angle_ok: the points where triangles may be sampled by solid angle (None: all)."""
         n = p.shape[1]
         out = LightSample.empty(n)
-        if u_pick is None:  # one light: its entry, spread over the lanes (no array of n)
-            one = int(np.argmax(self.pmf))
-            entry = spread(np.full(1, one), n)
-            local = spread(self.local[one : one + 1], n)
-        else:
-            entry = self.table.sample(u_pick)
-            local = None
         if len(self.kinds_present) == 1:
             # One kind of light (the common case): no partition, no gather of the inputs.
             k = self.kinds_present[0]
-            idx = gather(self.local, entry) if local is None else local
+            if u_pick is None:  # one light: its index spread over the lanes, no array of n
+                one = int(np.argmax(self.pmf))
+                idx = spread(self.local[one : one + 1], n)
+            else:
+                idx = gather(self.local, self.table.sample(u_pick))
             self._sample_kind(k, out, ALL, p, idx, u, solid_angle_ok)
             return out
+        if u_pick is None:
+            entry = np.full(n, int(np.argmax(self.pmf)))
+        else:
+            entry = self.table.sample(u_pick)
         kinds = gather(self.kind, entry)
         for k in self.kinds_present:
             sel = np.flatnonzero(kinds == k)
